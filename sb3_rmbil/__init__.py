@@ -1,11 +1,38 @@
 """sb3_rmbil: Robust Model-Based Imitation Learning using Neural ODE (Lin et al., ICRA 2021).
 
-The public surface is :class:`~sb3_rmbil.rmbil.RMBIL`; see the README for a tour.
+``from sb3_rmbil import RMBIL`` gives the trainer; ``RMBIL(demonstrations).learn().policy`` is an SB3 policy.
+Importing the package registers the ``sb3_rmbil/*`` terrain environments with Gymnasium.
+
+Gymnasium imports this package through its ``gymnasium.envs`` entry point at every ``import gymnasium``, so the heavy
+names (torch, SB3, imitation) are loaded lazily, on first access.
 """
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
 
 from sb3_rmbil.envs import register_envs
 from sb3_rmbil.version import __version__
 
 register_envs()
 
-__all__ = ["__version__", "register_envs"]
+#: Public names and the module that defines each.
+_LAZY = {
+    "RMBIL": "sb3_rmbil.rmbil",
+    "PhaseResult": "sb3_rmbil.rmbil",
+    "RMBILPolicy": "sb3_rmbil.policies",
+    "RMBILConfig": "sb3_rmbil.presets",
+    "PRESETS": "sb3_rmbil.presets",
+    "demos": "sb3_rmbil.demos",
+    "experts": "sb3_rmbil.experts",
+}
+
+__all__ = ["__version__", "register_envs", *_LAZY]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        module = importlib.import_module(_LAZY[name])
+        return module if module.__name__.endswith("." + name) else getattr(module, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

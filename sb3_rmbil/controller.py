@@ -1,0 +1,93 @@
+"""The NDI tracking controller trained through the frozen Neural ODE (paper Sec. III-B, Eq. (5)-(6), Prop. 3.1).
+
+The controller is a network ``u = pi_phi(nu, x)`` with the virtual input ``nu = K_n (x_r - x)`` of Eq. (5). It is trained
+in closed loop (Algorithm 1, phase 2): from an expert state, it picks ``u_k`` to track the next expert state, the frozen
+dynamics integrates one ZOH interval, and the state error over the horizon ``tau`` is the loss ``L_phi(tau)``. When
+``L_theta`` and ``L_phi`` are small and the dynamics is input-affine, Proposition 3.1 says ``pi_phi`` approximates the
+NDI law ``u_ndi = G^-1(x) (nu - a(x))`` of Eq. (6) on the states seen in the demonstrations.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+from sb3_rmbil.dynamics import ActuatedNeuralODE
+from sb3_rmbil.networks import mlp
+from sb3_rmbil.noise_injection import StateNoiseInjection
+
+
+class NDIController(nn.Module):
+    """The tracking policy ``pi_phi(nu, x)`` on normalized states and actions.
+
+    The virtual input ``nu`` is divided by a fixed per-dimension scale (a buffer, set from the demonstrations with the
+    training gain) before it enters the network. This is plain input normalization: it keeps the network well
+    conditioned for small gains such as the paper's ``K_n = 0.1``, and it is linear, so a larger ``K_n`` at inference
+    still means a proportionally larger ``nu``.
+
+    Args:
+        state_dim: Size of the state.
+        action_dim: Size of the action.
+        hidden: Width of each hidden layer (paper: two layers of 320).
+        activation: Hidden activation name (paper: ``"elu"``).
+    """
+
+    def __init__(self, state_dim: int, action_dim: int, hidden: Sequence[int] = (320, 320), activation: str = "elu") -> None:
+        super().__init__()
+        self.net = mlp(2 * state_dim, action_dim, hidden, activation)
+        self.register_buffer("nu_scale", torch.ones(state_dim))
+
+    def forward(self, nu: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """``pi_phi(nu, x)``: the normalized action."""
+        return self.net(torch.cat([nu / self.nu_scale, x], dim=-1))
+
+    def track(self, x: torch.Tensor, x_ref: torch.Tensor, gain: torch.Tensor | float) -> torch.Tensor:
+        """The action that tracks ``x_ref`` from ``x`` with the linear outer loop ``nu = K_n (x_r - x)`` (Eq. (5))."""
+        return self(gain * (x_ref - x), x)
+
+
+def closed_loop_rollout(
+    dynamics: ActuatedNeuralODE,
+    controller: NDIController,
+    x0: torch.Tensor,
+    references: torch.Tensor,
+    gain: torch.Tensor | float,
+    dt: float,
+    noise: StateNoiseInjection | None = None,
+    action_bounds: tuple[torch.Tensor, torch.Tensor] | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Closed-loop tracking through the dynamics (Fig. 1-(c)): the prediction behind ``L_phi(tau)`` and ``L'_phi(tau)``.
+
+    At step ``k`` the controller picks ``u_k = pi_phi(K_n (x_r[k+1] - x_k), x_k)`` and the dynamics integrates one ZOH
+    interval from ``x_k`` under ``u_k``. With noise injection (Prop. 3.2) the controller sees ``x'_k ~ N(x_k, sigma_x)``
+    instead, and the dynamics integrates from ``x'_k`` (target ``"state"``) or from ``x_k`` (target ``"observation"``).
+
+    Args:
+        dynamics: The (frozen) Neural ODE.
+        controller: The tracking controller.
+        x0: Initial states, ``(batch, state_dim)``.
+        references: Reference states ``x_r[1..tau]``, ``(batch, tau, state_dim)``.
+        gain: The gain ``K_n`` (scalar or per-dimension).
+        dt: Sample period.
+        noise: Noise injection, or None.
+        action_bounds: Normalized ``(low, high)`` to clamp the actions to, as the real actuators would, or None.
+
+    Returns:
+        ``(states, actions)``: predicted states ``x_hat[1..tau]`` of shape ``(batch, tau, state_dim)`` and the actions,
+        ``(batch, tau, action_dim)``.
+    """
+    x = x0
+    states, actions = [], []
+    for k in range(references.shape[1]):
+        seen = x if noise is None else noise(x, k)
+        if noise is not None and noise.target == "state":
+            x = seen
+        u = controller.track(seen, references[:, k], gain)
+        if action_bounds is not None:
+            u = torch.maximum(torch.minimum(u, action_bounds[1]), action_bounds[0])
+        x = dynamics.step(x, u, dt)
+        states.append(x)
+        actions.append(u)
+    return torch.stack(states, dim=1), torch.stack(actions, dim=1)

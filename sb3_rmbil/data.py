@@ -1,0 +1,154 @@
+"""Demonstrations at the door: validation of imitation ``Trajectory`` objects, inferred spaces, training windows.
+
+Everything a user can get wrong about the data is checked here, once, with a message that says what to change.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from gymnasium import spaces
+from imitation.data import types
+
+
+def check_box(space: spaces.Space, name: str) -> spaces.Box:
+    """Returns ``space`` if it is a 1-D ``Box``; raises ``TypeError`` naming the fix otherwise."""
+    if not isinstance(space, spaces.Box):
+        raise TypeError(
+            f"RMBIL needs a gymnasium.spaces.Box {name}, got {type(space).__name__}. "
+            "Flatten Dict/Tuple observations (gymnasium.wrappers.FlattenObservation) and use continuous actions."
+        )
+    if len(space.shape) != 1:
+        raise TypeError(f"RMBIL needs a 1-D Box {name}, got shape {space.shape}; flatten it first.")
+    return space
+
+
+def validate_demonstrations(
+    demonstrations: Sequence[types.Trajectory],
+    horizon: int,
+    observation_space: spaces.Space | None = None,
+    action_space: spaces.Space | None = None,
+) -> tuple[list[types.Trajectory], spaces.Box, spaces.Box]:
+    """Checks the demonstrations and infers the spaces left out.
+
+    Args:
+        demonstrations: A non-empty sequence of :class:`imitation.data.types.Trajectory`.
+        horizon: The prediction horizon ``tau``; each trajectory needs at least ``tau`` transitions (``tau + 1``
+            states).
+        observation_space: Expected observation space, or None to infer ``Box(-inf, inf, (obs_dim,))``.
+        action_space: Expected action space, or None to infer a ``Box`` spanning the demonstrated actions.
+
+    Returns:
+        ``(trajectories, observation_space, action_space)``.
+
+    Raises:
+        TypeError: For data that is not a sequence of trajectories, dict observations, or non-Box spaces.
+        ValueError: For empty data, too-short trajectories, shape mismatches, or non-finite values.
+    """
+    if isinstance(demonstrations, types.Trajectory):
+        raise TypeError("Pass a sequence of Trajectory objects (e.g. [traj]), not a single Trajectory.")
+    if isinstance(demonstrations, types.TransitionsMinimal) or not isinstance(demonstrations, Sequence):
+        raise TypeError(
+            "RMBIL learns from whole trajectories: pass a sequence of imitation.data.types.Trajectory, "
+            f"got {type(demonstrations).__name__}. Flattened Transitions lose the time order the Neural ODE needs."
+        )
+    trajs = list(demonstrations)
+    if not trajs:
+        raise ValueError("No demonstrations given: pass at least one Trajectory.")
+    for k, traj in enumerate(trajs):
+        if not isinstance(traj, types.Trajectory):
+            raise TypeError(f"Demonstration {k} is a {type(traj).__name__}, not an imitation.data.types.Trajectory.")
+        if isinstance(traj.obs, types.DictObs):
+            raise TypeError("Dict observations are not supported; flatten them (gymnasium.wrappers.FlattenObservation).")
+    if observation_space is not None:
+        check_box(observation_space, "observation space")
+    if action_space is not None:
+        check_box(action_space, "action space")
+
+    obs_dim = (
+        observation_space.shape[0]
+        if observation_space is not None
+        else np.asarray(trajs[0].obs).reshape(len(trajs[0].obs), -1).shape[1]
+    )
+    act_dim = (
+        action_space.shape[0]
+        if action_space is not None
+        else np.asarray(trajs[0].acts).reshape(len(trajs[0].acts), -1).shape[1]
+    )
+    for k, traj in enumerate(trajs):
+        obs, acts = np.asarray(traj.obs), np.asarray(traj.acts)
+        if obs.ndim != 2 or obs.shape[1] != obs_dim:
+            raise ValueError(f"Demonstration {k}: observations have shape {obs.shape}, expected (T + 1, {obs_dim}).")
+        if acts.ndim != 2 or acts.shape[1] != act_dim:
+            raise ValueError(f"Demonstration {k}: actions have shape {acts.shape}, expected (T, {act_dim}).")
+        if not (np.issubdtype(obs.dtype, np.number) and np.issubdtype(acts.dtype, np.number)):
+            raise TypeError(f"Demonstration {k}: observations and actions must be numeric arrays.")
+        if not (np.all(np.isfinite(obs)) and np.all(np.isfinite(acts))):
+            bad = "observations" if not np.all(np.isfinite(obs)) else "actions"
+            raise ValueError(f"Demonstration {k} has NaN or inf in its {bad}; drop or repair that trajectory.")
+        if len(acts) < max(horizon, 1):
+            raise ValueError(
+                f"Demonstration {k} has {len(acts)} transitions ({len(obs)} states), but the horizon tau={horizon} "
+                f"needs at least {horizon + 1} states. Pass a smaller horizon= or longer trajectories."
+            )
+
+    all_obs = np.concatenate([np.asarray(t.obs) for t in trajs])
+    all_acts = np.concatenate([np.asarray(t.acts) for t in trajs])
+    if observation_space is None:
+        observation_space = spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
+    if action_space is None:
+        low, high = all_acts.min(axis=0).astype(np.float32), all_acts.max(axis=0).astype(np.float32)
+        action_space = spaces.Box(low, np.maximum(high, low + 1e-6), dtype=np.float32)
+    for name, arr, space in (("observations", all_obs, observation_space), ("actions", all_acts, action_space)):
+        slack = 1e-5 * (1 + np.abs(arr))
+        if np.any(arr < space.low - slack) or np.any(arr > space.high + slack):
+            raise ValueError(f"Some demonstrated {name} lie outside the given space {space}; pass the env's own space.")
+    return trajs, observation_space, action_space
+
+
+@dataclass
+class WindowDataset:
+    """All demonstrations as flat, normalized tensors, with the start index of every window of ``tau`` steps.
+
+    Attributes:
+        states: Normalized states of all trajectories back to back, ``(N_states, obs_dim)``.
+        actions: Normalized actions aligned with ``states`` (the last row of each trajectory is padding).
+        starts: Flat indices ``i`` such that ``states[i : i + tau + 1]`` lies inside one trajectory.
+        pairs: Flat indices ``i`` such that ``(states[i], states[i + 1])`` is a transition (for the generator).
+    """
+
+    states: torch.Tensor
+    actions: torch.Tensor
+    starts: torch.Tensor
+    pairs: torch.Tensor
+
+    @classmethod
+    def build(cls, trajs: Sequence[types.Trajectory], horizon: int, obs_norm, act_norm, device: torch.device) -> WindowDataset:
+        """Flattens and normalizes ``trajs`` (normalizers must already be fitted)."""
+        states, actions, starts, pairs, offset = [], [], [], [], 0
+        for traj in trajs:
+            obs = np.asarray(traj.obs, dtype=np.float32)
+            acts = np.asarray(traj.acts, dtype=np.float32)
+            T = len(acts)
+            states.append(obs)
+            actions.append(np.concatenate([acts, acts[-1:]]))
+            starts.append(offset + np.arange(T - horizon + 1))
+            pairs.append(offset + np.arange(T))
+            offset += T + 1
+        with torch.no_grad():
+            s = obs_norm(torch.as_tensor(np.concatenate(states), device=device))
+            a = act_norm(torch.as_tensor(np.concatenate(actions), device=device))
+        return cls(
+            states=s,
+            actions=a,
+            starts=torch.as_tensor(np.concatenate(starts), device=device),
+            pairs=torch.as_tensor(np.concatenate(pairs), device=device),
+        )
+
+    def windows(self, idx: torch.Tensor, horizon: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """States ``(B, tau + 1, obs_dim)`` and actions ``(B, tau, act_dim)`` of the windows starting at ``idx``."""
+        rows = idx[:, None] + torch.arange(horizon + 1, device=idx.device)
+        return self.states[rows], self.actions[rows[:, :-1]]

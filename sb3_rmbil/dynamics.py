@@ -1,0 +1,225 @@
+"""Multi-step actuated dynamics with Neural ODE (paper Sec. III-A, Eq. (4), Fig. 2 and appendix D).
+
+The model is a continuous vector field ``dx/dt = f_theta(x, u)`` on normalized states and actions. The control input is
+held by a zero-order hold (ZOH): ``u(t) = u_i`` on ``[t_i, t_{i+1})``. Each ZOH interval is integrated by its own solver
+call, so no solver step ever straddles the jump of ``u`` at a sample time, for fixed-grid and adaptive solvers alike.
+The training loss is the multi-step state error ``L_theta(tau) = ||x_e[i:i+tau] - x_hat[i:i+tau]||^2`` over windows of
+the demonstrations (Algorithm 1, phase 1).
+
+Two structures are registered in :data:`DYNAMICS_STRUCTURES`:
+
+* ``"mlp"``: ``f_theta(x, u)`` is one MLP on ``[x, u]``, as in the paper.
+* ``"input_affine"``: ``f_theta(x, u) = a_theta(x) + G_theta(x) u``, the structure Proposition 3.1 assumes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+import torchdiffeq
+from torch import nn
+
+from sb3_rmbil.networks import mlp
+
+
+@dataclass(frozen=True)
+class SolverSpec:
+    """How a torchdiffeq method is driven over one ZOH interval.
+
+    Attributes:
+        adaptive: Whether the method chooses its own step (then ``rtol``/``atol`` apply, ``substeps`` does not).
+    """
+
+    adaptive: bool
+
+
+#: Registry of ODE solvers by torchdiffeq method name. torchdiffeq 0.2.5 has no ``"adams"`` (the paper's adaptive
+#: Adams method): ``"dopri5"`` is the adaptive stand-in of the ``"paper"`` preset.
+SOLVERS: dict[str, SolverSpec] = {
+    "euler": SolverSpec(adaptive=False),
+    "midpoint": SolverSpec(adaptive=False),
+    "heun3": SolverSpec(adaptive=False),
+    "rk4": SolverSpec(adaptive=False),
+    "explicit_adams": SolverSpec(adaptive=False),
+    "implicit_adams": SolverSpec(adaptive=False),
+    "dopri5": SolverSpec(adaptive=True),
+    "dopri8": SolverSpec(adaptive=True),
+    "bosh3": SolverSpec(adaptive=True),
+    "fehlberg2": SolverSpec(adaptive=True),
+    "adaptive_heun": SolverSpec(adaptive=True),
+}
+
+
+def get_solver(name: str) -> SolverSpec:
+    """Returns the :class:`SolverSpec` registered as ``name``.
+
+    Raises:
+        ValueError: If ``name`` is not a registered solver.
+    """
+    try:
+        return SOLVERS[name]
+    except KeyError:
+        hint = " torchdiffeq 0.2.5 has no 'adams': use 'dopri5' (adaptive) or 'explicit_adams' (fixed grid)." * (
+            name == "adams"
+        )
+        raise ValueError(f"Unknown ODE solver {name!r}; valid names are {sorted(SOLVERS)}.{hint}") from None
+
+
+class _MLPField(nn.Module):
+    """``f_theta(x, u)`` as one MLP on the concatenated state and input."""
+
+    def __init__(self, state_dim: int, action_dim: int, hidden: Sequence[int], activation: str) -> None:
+        super().__init__()
+        self.net = mlp(state_dim + action_dim, state_dim, hidden, activation, last_layer_gain=0.1)
+
+    def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([x, u], dim=-1))
+
+
+class _InputAffineField(nn.Module):
+    """``f_theta(x, u) = a_theta(x) + G_theta(x) u`` (Eq. (1), the structure of Proposition 3.1)."""
+
+    def __init__(self, state_dim: int, action_dim: int, hidden: Sequence[int], activation: str) -> None:
+        super().__init__()
+        self.state_dim, self.action_dim = state_dim, action_dim
+        self.drift = mlp(state_dim, state_dim, hidden, activation, last_layer_gain=0.1)
+        self.gain = mlp(state_dim, state_dim * action_dim, hidden, activation, last_layer_gain=0.1)
+
+    def input_matrix(self, x: torch.Tensor) -> torch.Tensor:
+        """``G_theta(x)``, of shape ``(..., state_dim, action_dim)``."""
+        return self.gain(x).reshape(*x.shape[:-1], self.state_dim, self.action_dim)
+
+    def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        return self.drift(x) + (self.input_matrix(x) @ u.unsqueeze(-1)).squeeze(-1)
+
+
+#: Registry of vector-field structures.
+DYNAMICS_STRUCTURES: dict[str, type[nn.Module]] = {"mlp": _MLPField, "input_affine": _InputAffineField}
+
+
+class _ZOHField(nn.Module):
+    """The vector field seen by the solver over one ZOH interval, with the held input as an attribute.
+
+    It is a module (not a closure) so that ``torchdiffeq.odeint_adjoint`` can find the parameters of ``f_theta``.
+    """
+
+    def __init__(self, field: nn.Module) -> None:
+        super().__init__()
+        self.field = field
+        self.u: torch.Tensor | None = None
+
+    def forward(self, t: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        del t  # the input is constant over the interval: the field is autonomous there
+        return self.field(y, self.u)
+
+
+class _ZOHAugmentedField(nn.Module):
+    """The same field on the augmented state ``[x, u]`` with ``du/dt = 0``, for the adjoint method.
+
+    The adjoint method only back-propagates into the initial state and the module's parameters; carrying ``u`` in the
+    state lets gradients reach the controller that produced it.
+    """
+
+    def __init__(self, field: nn.Module, state_dim: int) -> None:
+        super().__init__()
+        self.field = field
+        self.state_dim = state_dim
+
+    def forward(self, t: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        del t
+        x, u = y[..., : self.state_dim], y[..., self.state_dim :]
+        return torch.cat([self.field(x, u), torch.zeros_like(u)], dim=-1)
+
+
+class ActuatedNeuralODE(nn.Module):
+    """Actuated Neural ODE ``dx/dt = f_theta(x, u)`` with a zero-order hold on ``u``.
+
+    States and inputs are in normalized units (see :class:`~sb3_rmbil.normalization.Normalizer`).
+
+    Args:
+        state_dim: Size of the state ``x``.
+        action_dim: Size of the input ``u``.
+        hidden: Width of each hidden layer of ``f_theta`` (paper: two layers of 800).
+        activation: Hidden activation name (paper: ``"elu"``).
+        structure: ``"mlp"`` or ``"input_affine"``, see :data:`DYNAMICS_STRUCTURES`.
+        solver: torchdiffeq method name, see :data:`SOLVERS`.
+        rtol: Relative tolerance of adaptive solvers.
+        atol: Absolute tolerance of adaptive solvers.
+        substeps: Fixed-grid steps per ZOH interval (ignored by adaptive solvers).
+        adjoint: Back-propagate with the adjoint method (``torchdiffeq.odeint_adjoint``), trading compute for memory.
+
+    Raises:
+        ValueError: For an unknown solver or structure, or ``substeps < 1``.
+    """
+
+    def __init__(
+        self,
+        state_dim: int,
+        action_dim: int,
+        hidden: Sequence[int] = (256, 256),
+        activation: str = "elu",
+        structure: str = "mlp",
+        solver: str = "rk4",
+        rtol: float = 1e-4,
+        atol: float = 1e-4,
+        substeps: int = 1,
+        adjoint: bool = False,
+    ) -> None:
+        super().__init__()
+        self.solver_spec = get_solver(solver)
+        if structure not in DYNAMICS_STRUCTURES:
+            raise ValueError(f"Unknown dynamics structure {structure!r}; valid names are {sorted(DYNAMICS_STRUCTURES)}.")
+        if substeps < 1:
+            raise ValueError(f"substeps must be >= 1, got {substeps}.")
+        self.state_dim, self.action_dim = state_dim, action_dim
+        self.solver, self.rtol, self.atol, self.substeps, self.adjoint = solver, rtol, atol, substeps, adjoint
+        self.field = DYNAMICS_STRUCTURES[structure](state_dim, action_dim, hidden, activation)
+        self._zoh = _ZOHField(self.field)
+        self._zoh_aug = _ZOHAugmentedField(self.field, state_dim)
+
+    def derivative(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """``f_theta(x, u)``: the time derivative of the normalized state."""
+        return self.field(x, u)
+
+    def step(self, x: torch.Tensor, u: torch.Tensor, dt: float) -> torch.Tensor:
+        """Integrates one ZOH interval of length ``dt`` from ``x`` with ``u`` held constant.
+
+        Args:
+            x: States, shape ``(batch, state_dim)``.
+            u: Inputs held over the interval, shape ``(batch, action_dim)``.
+            dt: Length of the interval (the sample period).
+
+        Returns:
+            The states at the end of the interval, shape ``(batch, state_dim)``.
+        """
+        n_points = 2 if self.solver_spec.adaptive else self.substeps + 1
+        t = torch.linspace(0.0, dt, n_points, dtype=x.dtype, device=x.device)
+        kwargs = {"method": self.solver, "rtol": self.rtol, "atol": self.atol}
+        if self.adjoint:
+            y = torchdiffeq.odeint_adjoint(
+                self._zoh_aug, torch.cat([x, u], dim=-1), t, adjoint_params=tuple(self.field.parameters()), **kwargs
+            )
+            return y[-1, ..., : self.state_dim]
+        self._zoh.u = u
+        try:
+            return torchdiffeq.odeint(self._zoh, x, t, **kwargs)[-1]
+        finally:
+            self._zoh.u = None
+
+    def rollout(self, x0: torch.Tensor, actions: torch.Tensor, dt: float) -> torch.Tensor:
+        """Open-loop prediction (Eq. (4)) from ``x0`` under a ZOH input sequence.
+
+        Args:
+            x0: Initial states, shape ``(batch, state_dim)``.
+            actions: Inputs, shape ``(batch, horizon, action_dim)``; ``actions[:, i]`` is held on interval ``i``.
+            dt: Sample period.
+
+        Returns:
+            Predicted states ``x_hat[0..horizon]``, shape ``(batch, horizon + 1, state_dim)``, with ``x_hat[0] = x0``.
+        """
+        states = [x0]
+        for i in range(actions.shape[1]):
+            states.append(self.step(states[-1], actions[:, i], dt))
+        return torch.stack(states, dim=1)

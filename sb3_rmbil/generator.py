@@ -1,0 +1,71 @@
+"""The CVAE trajectory generator (paper Sec. III-D, Eq. (20)).
+
+The encoder ``q_psi_e(z | x_t, c)`` and decoder ``p_psi_d(x_t | z, c)`` are conditioned on the previous state
+``c = x_{t-1}``; the prior ``p(z | c)`` is the standard normal. At inference only the decoder runs: fed the current
+state as ``c``, it proposes the next reference state ``x_r(t+1)`` for the tracking controller.
+
+The decoder predicts the step ``x_t - c`` scaled by its per-dimension spread in the demonstrations (a buffer), so the
+reconstruction term of Eq. (20) is a unit-variance Gaussian log-likelihood in those units and the reference stays
+anchored to the current state.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+from sb3_rmbil.networks import mlp
+
+
+class CVAEGenerator(nn.Module):
+    """Conditional VAE over the next state.
+
+    Args:
+        state_dim: Size of the state.
+        latent_dim: Size of ``z`` (paper: 5 to 10).
+        hidden: Width of each hidden layer of the encoder and decoder (paper: two layers of 320).
+        activation: Hidden activation name.
+    """
+
+    def __init__(self, state_dim: int, latent_dim: int = 8, hidden: Sequence[int] = (320, 320), activation: str = "elu"):
+        super().__init__()
+        self.state_dim, self.latent_dim = state_dim, latent_dim
+        self.encoder = mlp(2 * state_dim, 2 * latent_dim, hidden, activation)
+        self.decoder = mlp(latent_dim + state_dim, state_dim, hidden, activation)
+        self.register_buffer("step_scale", torch.ones(state_dim))
+
+    def encode(self, x: torch.Tensor, c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``q(z | x, c)``: mean and log-variance of the approximate posterior."""
+        mu, logvar = self.encoder(torch.cat([x, c], dim=-1)).chunk(2, dim=-1)
+        return mu, logvar.clamp(-12.0, 8.0)
+
+    def decode(self, z: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+        """Mean of ``p(x | z, c)``: the proposed next state."""
+        return c + self.step_scale * self.decoder(torch.cat([z, c], dim=-1))
+
+    def loss(
+        self, x: torch.Tensor, c: torch.Tensor, kl_weight: float = 1.0
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The negative ELBO of Eq. (20), averaged over the batch.
+
+        Args:
+            x: Current states ``x_t``, ``(batch, state_dim)``.
+            c: Conditions ``x_{t-1}``, ``(batch, state_dim)``.
+            kl_weight: Weight of the KL term (1 is Eq. (20)).
+
+        Returns:
+            ``(loss, reconstruction, kl)``.
+        """
+        mu, logvar = self.encode(x, c)
+        z = mu + torch.randn_like(mu) * torch.exp(0.5 * logvar)
+        recon = 0.5 * (((x - self.decode(z, c)) / self.step_scale) ** 2).sum(-1).mean()
+        kl = 0.5 * (mu**2 + logvar.exp() - 1.0 - logvar).sum(-1).mean()
+        return recon + kl_weight * kl, recon, kl
+
+    def reference(self, c: torch.Tensor, deterministic: bool = True) -> torch.Tensor:
+        """Proposes ``x_r(t+1)`` from the current state ``c``, with ``z = 0`` or ``z ~ N(0, I)``."""
+        shape = (*c.shape[:-1], self.latent_dim)
+        z = torch.zeros(shape, dtype=c.dtype, device=c.device) if deterministic else torch.randn(shape, device=c.device)
+        return self.decode(z, c)

@@ -1,0 +1,212 @@
+"""Hyperparameters of RMBIL as data: :class:`RMBILConfig` and the named presets of :data:`PRESETS`.
+
+``"paper"`` is Table 3 of the appendix; ``"default"`` is sized for a 2-core CPU by measurement (see the README for
+how and why it differs); ``"tiny"`` is for tests and smoke runs. Any field can be overridden by keyword in
+:class:`~sb3_rmbil.rmbil.RMBIL`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+from sb3_rmbil.dynamics import DYNAMICS_STRUCTURES, get_solver
+from sb3_rmbil.networks import get_activation
+from sb3_rmbil.noise_injection import NOISE_MODES, NOISE_TARGETS
+
+
+@dataclass(frozen=True)
+class RMBILConfig:
+    """Every hyperparameter of RMBIL, with its default.
+
+    Epochs are passes over all training windows of the demonstrations. Each phase stops at its epoch cap or as soon
+    as its epoch-mean loss is below its tolerance (Algorithm 1's ``epsilon`` and ``epsilon_r``), whichever comes first.
+
+    Attributes:
+        dynamics_hidden: Hidden widths of ``f_theta``.
+        dynamics_structure: ``"mlp"`` (the paper) or ``"input_affine"`` (``a(x) + G(x) u``).
+        controller_hidden: Hidden widths of ``pi_phi``.
+        generator_hidden: Hidden widths of the CVAE encoder and decoder.
+        activation: Hidden activation of all networks.
+        latent_dim: Size of the CVAE latent ``z``.
+        solver: torchdiffeq method (see ``sb3_rmbil.dynamics.SOLVERS``).
+        rtol: Relative tolerance of adaptive solvers.
+        atol: Absolute tolerance of adaptive solvers.
+        substeps: Fixed-grid solver steps per sample interval.
+        adjoint: Use the adjoint method for gradients.
+        horizon: Prediction horizon ``tau`` of the dynamics and controller losses (paper: 4 to 25).
+        batch_size: Windows per gradient step.
+        dynamics_lr: Initial Adam learning rate of ``f_theta``.
+        controller_lr: Initial Adam learning rate of ``pi_phi`` (phases 2 and 3).
+        generator_lr: Adam learning rate of the CVAE.
+        lr_decay: Multiplicative learning-rate decay ...
+        lr_decay_every: ... applied every this many epochs.
+        dynamics_epochs: Epoch cap of phase 1.
+        controller_epochs: Epoch cap of phase 2.
+        robust_epochs: Epoch cap of phase 3 (noise injection); 0 skips it.
+        generator_epochs: Epoch cap of the CVAE.
+        dynamics_tol: ``epsilon`` of phase 1.
+        controller_tol: ``epsilon`` of phase 2.
+        robust_tol: ``epsilon_r`` of phase 3.
+        generator_tol: Tolerance of the CVAE loss.
+        sigma_x: Noise standard deviation on the normalized internal state in phase 3; 0 gives MBIL.
+        noise_mode: Where the noise is drawn (see ``sb3_rmbil.noise_injection.NOISE_MODES``).
+        noise_target: What the noise perturbs (see ``sb3_rmbil.noise_injection.NOISE_TARGETS``).
+        gain: ``K_n`` used in training (and the policy's default gain at inference).
+        kl_weight: Weight of the KL term of the CVAE loss.
+        action_consistency: Weight of an optional auxiliary term ``||pi_phi - u_e||^2`` on the controller's actions
+            along the expert's own states. This is beyond the paper, and 0 turns it off.
+        max_windows_per_epoch: If set, each epoch samples at most this many windows (with replacement), bounding the
+            cost of an epoch on large datasets.
+        max_grad_norm: Gradient-norm clipping of every phase, or None for none.
+    """
+
+    dynamics_hidden: tuple[int, ...] = (256, 256)
+    dynamics_structure: str = "mlp"
+    controller_hidden: tuple[int, ...] = (320, 320)
+    generator_hidden: tuple[int, ...] = (320, 320)
+    activation: str = "elu"
+    latent_dim: int = 8
+    solver: str = "rk4"
+    rtol: float = 1e-4
+    atol: float = 1e-4
+    substeps: int = 1
+    adjoint: bool = False
+    horizon: int = 10
+    batch_size: int = 512
+    dynamics_lr: float = 1e-3
+    controller_lr: float = 1e-3
+    generator_lr: float = 1e-3
+    lr_decay: float = 0.5
+    lr_decay_every: int = 100
+    dynamics_epochs: int = 400
+    controller_epochs: int = 180
+    robust_epochs: int = 220
+    generator_epochs: int = 1000
+    dynamics_tol: float = 1e-4
+    controller_tol: float = 1e-4
+    robust_tol: float = 1e-4
+    generator_tol: float = 1e-4
+    sigma_x: float = 0.25
+    noise_mode: str = "every_step"
+    noise_target: str = "state"
+    gain: float = 0.1
+    kl_weight: float = 1.0
+    action_consistency: float = 0.0
+    max_windows_per_epoch: int | None = None
+    max_grad_norm: float | None = 10.0
+
+    def __post_init__(self) -> None:
+        get_solver(self.solver)
+        get_activation(self.activation)
+        if self.dynamics_structure not in DYNAMICS_STRUCTURES:
+            raise ValueError(
+                f"Unknown dynamics_structure {self.dynamics_structure!r}; valid names are {sorted(DYNAMICS_STRUCTURES)}."
+            )
+        if self.noise_mode not in NOISE_MODES:
+            raise ValueError(f"Unknown noise_mode {self.noise_mode!r}; valid modes are {list(NOISE_MODES)}.")
+        if self.noise_target not in NOISE_TARGETS:
+            raise ValueError(f"Unknown noise_target {self.noise_target!r}; valid targets are {list(NOISE_TARGETS)}.")
+        if self.gain <= 0:
+            raise ValueError(f"gain (K_n) must be > 0, got {self.gain}; the paper trains with 0.1.")
+        if self.horizon < 1:
+            raise ValueError(f"horizon (tau) must be >= 1, got {self.horizon}.")
+        if self.sigma_x < 0:
+            raise ValueError(f"sigma_x must be >= 0, got {self.sigma_x}; use 0 for MBIL.")
+        for name in ("batch_size", "latent_dim", "substeps", "lr_decay_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}.")
+        for name in ("dynamics_epochs", "controller_epochs", "robust_epochs", "generator_epochs"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}.")
+        for name in ("dynamics_hidden", "controller_hidden", "generator_hidden"):
+            object.__setattr__(self, name, tuple(int(w) for w in getattr(self, name)))
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-serializable view (tuples become lists)."""
+        return dataclasses.asdict(self)
+
+
+#: Named presets: each is a set of overrides of :class:`RMBILConfig`'s defaults.
+PRESETS: dict[str, dict[str, Any]] = {
+    # Table 3 of the appendix, exactly. torchdiffeq 0.2.5 has no adaptive "adams"; dopri5 is the adaptive stand-in.
+    "paper": dict(
+        dynamics_hidden=(800, 800),
+        controller_hidden=(320, 320),
+        generator_hidden=(320, 320),
+        activation="elu",
+        latent_dim=8,
+        solver="dopri5",
+        rtol=1e-4,
+        atol=1e-4,
+        horizon=10,
+        batch_size=2048,
+        dynamics_lr=1e-2,
+        controller_lr=1e-3,
+        generator_lr=1e-3,
+        lr_decay=0.5,
+        lr_decay_every=100,
+        dynamics_epochs=400,
+        controller_epochs=180,
+        robust_epochs=220,
+        generator_epochs=1000,
+        dynamics_tol=1e-4,
+        controller_tol=1e-4,
+        robust_tol=1e-4,
+        sigma_x=0.25,
+        noise_mode="every_step",
+        gain=0.1,
+    ),
+    # Sized for 2 CPU cores; see the README ("Presets") for the measurements behind it.
+    "default": dict(
+        dynamics_hidden=(256, 256),
+        solver="rk4",
+        horizon=10,
+        batch_size=512,
+        dynamics_lr=1e-3,
+        dynamics_epochs=60,
+        controller_epochs=30,
+        robust_epochs=20,
+        generator_epochs=60,
+        lr_decay_every=20,
+        sigma_x=0.05,
+        noise_mode="initial",
+        gain=0.1,
+    ),
+    # Seconds-long fits for tests and smoke runs.
+    "tiny": dict(
+        dynamics_hidden=(64, 64),
+        controller_hidden=(64, 64),
+        generator_hidden=(64, 64),
+        latent_dim=2,
+        horizon=5,
+        batch_size=256,
+        dynamics_lr=3e-3,
+        controller_lr=3e-3,
+        generator_lr=3e-3,
+        dynamics_epochs=20,
+        controller_epochs=10,
+        robust_epochs=5,
+        generator_epochs=10,
+        lr_decay_every=10,
+        sigma_x=0.05,
+        noise_mode="initial",
+    ),
+}
+
+
+def make_config(preset: str = "default", **overrides: Any) -> RMBILConfig:
+    """Builds the configuration of a named preset with keyword overrides.
+
+    Raises:
+        ValueError: For an unknown preset name.
+        TypeError: For an override that is not a field of :class:`RMBILConfig`.
+    """
+    if preset not in PRESETS:
+        raise ValueError(f"Unknown preset {preset!r}; valid presets are {sorted(PRESETS)}.")
+    fields = {f.name for f in dataclasses.fields(RMBILConfig)}
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        raise TypeError(f"Unknown RMBIL hyperparameter(s) {unknown}; valid names are {sorted(fields)}.")
+    return RMBILConfig(**{**PRESETS[preset], **overrides})

@@ -1,0 +1,81 @@
+"""Shared fixtures: single-threaded torch (as imitation's test-suite does), a seeded rng, trained toy models."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from sb3_rmbil import RMBIL
+from tests import input_affine
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _single_thread() -> None:
+    torch.set_num_threads(1)
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(0)
+
+
+@pytest.fixture(scope="session")
+def affine_demos():
+    """Stochastic expert demonstrations on the known input-affine system."""
+    return input_affine.demonstrations(n_episodes=12, seed=0)
+
+
+#: Hyperparameters of the toy fits: small networks, tens of seconds on one core.
+TOY = dict(
+    dynamics_hidden=(64, 64),
+    controller_hidden=(64, 64),
+    generator_hidden=(64, 64),
+    latent_dim=2,
+    horizon=8,
+    batch_size=128,
+    dynamics_lr=3e-3,
+    controller_lr=2e-3,
+    generator_lr=2e-3,
+    lr_decay_every=15,
+    dynamics_epochs=30,
+    controller_epochs=15,
+    robust_epochs=0,
+    generator_epochs=20,
+    sigma_x=0.0,
+    gain=1.0,
+)
+
+
+@pytest.fixture(scope="session")
+def affine_mbil(affine_demos) -> RMBIL:
+    """An MBIL fit (phases 1, 2 and the generator) on the input-affine system."""
+    torch.set_num_threads(1)
+    env = input_affine.InputAffineEnv()
+    model = RMBIL(
+        affine_demos,
+        observation_space=env.observation_space,
+        action_space=env.action_space,
+        rng=np.random.default_rng(1),
+        sample_period=input_affine.DT,
+        device="cpu",
+        **TOY,
+    )
+    model.train(progress_bar=False)
+    return model
+
+
+@pytest.fixture(scope="session")
+def affine_pair(affine_mbil) -> tuple[RMBIL, RMBIL]:
+    """``(mbil, rmbil)`` sharing dynamics and phase-2 controller; each then gets the same number of extra epochs,
+    without noise (MBIL) and with noise injection (RMBIL)."""
+    torch.set_num_threads(1)
+    extra = 15
+    mbil, rmbil = copy.deepcopy(affine_mbil), copy.deepcopy(affine_mbil)
+    mbil.train_controller(extra, progress_bar=False)
+    rmbil.config = dataclasses.replace(rmbil.config, sigma_x=0.25, noise_mode="every_step", noise_target="state")
+    rmbil.train_robust(extra, progress_bar=False)
+    return mbil, rmbil

@@ -1,0 +1,53 @@
+"""NDI controller: closed-loop tracking and Proposition 3.1 (test (b) of the core issue)."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from sb3_rmbil.controller import NDIController, closed_loop_rollout
+from sb3_rmbil.dynamics import ActuatedNeuralODE
+from sb3_rmbil.noise_injection import StateNoiseInjection
+from tests import input_affine
+
+
+def _r2(pred: np.ndarray, target: np.ndarray) -> float:
+    return float(1 - np.sum((pred - target) ** 2) / np.sum((target - target.mean(0)) ** 2))
+
+
+def test_controller_approximates_the_ndi_law_on_demonstration_states(affine_mbil) -> None:
+    """(b): pi_phi(K_n (x_r - x), x) ~= G^-1(x) (x_dot_r - a(x)) with the true a and G (Prop. 3.1)."""
+    model = affine_mbil
+    trajs = input_affine.demonstrations(n_episodes=4, seed=7)
+    x = np.concatenate([t.obs[:-1] for t in trajs]).astype(np.float64)
+    x_next = np.concatenate([t.obs[1:] for t in trajs]).astype(np.float64)
+    u_ndi = input_affine.ndi_action(x, (x_next - x) / input_affine.DT)
+    with torch.no_grad():
+        xn = model.obs_normalizer(torch.as_tensor(x, dtype=torch.float32))
+        rn = model.obs_normalizer(torch.as_tensor(x_next, dtype=torch.float32))
+        u = model.act_normalizer.inverse(model.controller.track(xn, rn, model.config.gain)).numpy()
+    assert _r2(u, u_ndi) > 0.95  # measured: 0.99
+
+
+def test_closed_loop_rollout_shapes_bounds_and_noise_targets() -> None:
+    torch.manual_seed(0)
+    dyn, ctrl = ActuatedNeuralODE(3, 2, hidden=(8,)), NDIController(3, 2, hidden=(8,))
+    x0, refs = torch.randn(4, 3), torch.randn(4, 5, 3)
+    bounds = (torch.full((2,), -0.1), torch.full((2,), 0.1))
+    states, actions = closed_loop_rollout(dyn, ctrl, x0, refs, 0.5, 0.1, action_bounds=bounds)
+    assert states.shape == (4, 5, 3) and actions.shape == (4, 5, 2)
+    assert actions.abs().max() <= 0.1 + 1e-7
+    # Observation noise leaves the integrated state's first step as it would be for the same action.
+    noise = StateNoiseInjection(1.0, "initial", "observation", generator=torch.Generator().manual_seed(0))
+    noisy_states, noisy_actions = closed_loop_rollout(dyn, ctrl, x0, refs, 0.5, 0.1, noise=noise)
+    torch.testing.assert_close(noisy_states[:, 0], dyn.step(x0, noisy_actions[:, 0], 0.1))
+    noise = StateNoiseInjection(1.0, "initial", "state", generator=torch.Generator().manual_seed(0))
+    moved_states, moved_actions = closed_loop_rollout(dyn, ctrl, x0, refs, 0.5, 0.1, noise=noise)
+    assert not torch.allclose(moved_states[:, 0], dyn.step(x0, moved_actions[:, 0], 0.1))
+
+
+def test_nu_is_linear_in_the_gain() -> None:
+    ctrl = NDIController(3, 2, hidden=(8,))
+    ctrl.nu_scale.fill_(0.5)
+    x, ref = torch.randn(4, 3), torch.randn(4, 3)
+    torch.testing.assert_close(ctrl.track(x, ref, 2.0), ctrl(2.0 * (ref - x), x))

@@ -1,0 +1,106 @@
+"""Actuated Neural ODE: zero-order hold, solver registry, multi-step accuracy (test (a) of the core issue)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from sb3_rmbil.dynamics import SOLVERS, ActuatedNeuralODE, get_solver
+from tests import input_affine
+
+
+class _Recorder(nn.Module):
+    """Vector field ``dx/dt = -x + u`` that records every input it is evaluated with."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.seen: list[torch.Tensor] = []
+
+    def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        self.seen.append(u.detach().clone())
+        return -x + u
+
+
+def _with_field(model: ActuatedNeuralODE, field: nn.Module) -> ActuatedNeuralODE:
+    model.field = field
+    model._zoh.field = field
+    model._zoh_aug.field = field
+    return model
+
+
+@pytest.mark.parametrize("solver,substeps", [("rk4", 1), ("rk4", 3), ("euler", 2), ("dopri5", 1), ("bosh3", 1)])
+def test_zoh_field_sees_exactly_u_i_inside_interval_i(solver: str, substeps: int) -> None:
+    model = _with_field(ActuatedNeuralODE(1, 1, hidden=(4,), solver=solver, substeps=substeps), _Recorder())
+    actions = torch.tensor([[[1.0], [-2.0], [3.0], [0.5]]])
+    model.rollout(torch.zeros(1, 1), actions, dt=0.3)
+    seen = torch.cat(model.field.seen).flatten().tolist()
+    # The evaluations form one contiguous block per interval, in order, each holding only that interval's u.
+    blocks = [v for i, v in enumerate(seen) if i == 0 or v != seen[i - 1]]
+    assert blocks == actions.flatten().tolist()
+    if not get_solver(solver).adaptive:
+        stages = {"rk4": 4, "euler": 1}[solver]
+        assert len(seen) == 4 * substeps * stages
+
+
+@pytest.mark.parametrize("solver", ["rk4", "dopri5"])
+def test_zoh_rollout_matches_exact_solution(solver: str) -> None:
+    # dx/dt = -x + u with u held: x_{k+1} = e^{-dt} x_k + (1 - e^{-dt}) u_k exactly.
+    model = _with_field(ActuatedNeuralODE(1, 1, hidden=(4,), solver=solver, rtol=1e-7, atol=1e-7), _Recorder())
+    dt, us = 0.4, [1.0, -2.0, 3.0, 0.5, 0.0]
+    pred = model.rollout(torch.zeros(1, 1, dtype=torch.float64), torch.tensor([[[u] for u in us]], dtype=torch.float64), dt)
+    x, exact = 0.0, [0.0]
+    for u in us:
+        x = math.exp(-dt) * x + (1 - math.exp(-dt)) * u
+        exact.append(x)
+    tol = 1e-3 if solver == "rk4" else 1e-6
+    np.testing.assert_allclose(pred.flatten().numpy(), exact, atol=tol)
+
+
+def test_adjoint_gradients_match_direct() -> None:
+    torch.manual_seed(0)
+    direct = ActuatedNeuralODE(3, 2, hidden=(16,), solver="rk4")
+    adjoint = ActuatedNeuralODE(3, 2, hidden=(16,), solver="rk4", adjoint=True)
+    adjoint.load_state_dict(direct.state_dict())
+    x0 = torch.randn(5, 3)
+    grads = []
+    for model in (direct, adjoint):
+        u = torch.randn(5, 4, 2, generator=torch.Generator().manual_seed(1), requires_grad=True)
+        model.rollout(x0, u, 0.1).pow(2).sum().backward()
+        grads.append((u.grad.clone(), next(model.parameters()).grad.clone()))
+    torch.testing.assert_close(grads[0][0], grads[1][0], rtol=1e-3, atol=1e-5)
+    torch.testing.assert_close(grads[0][1], grads[1][1], rtol=1e-3, atol=1e-5)
+
+
+def test_input_affine_structure_is_affine_in_u() -> None:
+    model = ActuatedNeuralODE(3, 2, hidden=(16,), structure="input_affine")
+    x, u1, u2 = torch.randn(4, 3), torch.randn(4, 2), torch.randn(4, 2)
+    f = model.derivative
+    torch.testing.assert_close(f(x, u1 + u2) - f(x, u2), f(x, u1) - f(x, torch.zeros_like(u1)))
+
+
+def test_unknown_solver_and_structure_raise() -> None:
+    with pytest.raises(ValueError, match="valid names") as err:
+        ActuatedNeuralODE(2, 1, solver="adams")
+    assert "dopri5" in str(err.value) and "no 'adams'" in str(err.value)
+    with pytest.raises(ValueError, match="structure"):
+        ActuatedNeuralODE(2, 1, structure="lstm")
+    assert {"rk4", "dopri5", "euler"} <= set(SOLVERS)
+
+
+def test_learned_dynamics_open_loop_error_over_50_steps_is_small(affine_mbil) -> None:
+    """(a): from a held-out initial state, under the demonstrated inputs, 50 steps stay close to the truth."""
+    model = affine_mbil
+    errors = []
+    for traj in input_affine.demonstrations(n_episodes=4, seed=99):
+        with torch.no_grad():
+            x0 = model.obs_normalizer(torch.as_tensor(traj.obs[:1]))
+            u = model.act_normalizer(torch.as_tensor(traj.acts[None, :50]))
+            pred = model.dynamics.rollout(x0, u, model.sample_period)
+            true = model.obs_normalizer(torch.as_tensor(traj.obs[None, :51]))
+        errors.append(torch.mean((pred[0, -1] - true[0, -1]) ** 2).item())
+    # Normalized units: the state variance is 1, so 0.01 is 1% of it after 50 steps (measured: about 7e-4).
+    assert np.mean(errors) < 0.01

@@ -1,0 +1,262 @@
+"""The RMBIL trainer's API: imitation/SB3 fit, rollout, evaluate, save/load, and every bad-input case."""
+
+from __future__ import annotations
+
+import io
+import json
+import zipfile
+
+import numpy as np
+import pytest
+import torch
+from gymnasium import spaces
+from imitation.data import rollout, types
+from imitation.data.wrappers import RolloutInfoWrapper
+from imitation.util import logger as imit_logger
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from sb3_rmbil import RMBIL
+from tests import input_affine
+
+FAST = dict(preset="tiny", horizon=4, dynamics_epochs=2, controller_epochs=1, robust_epochs=1, generator_epochs=1)
+
+
+@pytest.fixture(scope="module")
+def demos() -> list[types.Trajectory]:
+    return input_affine.demonstrations(n_episodes=2, seed=3)
+
+
+@pytest.fixture(scope="module")
+def fitted(demos) -> RMBIL:
+    torch.set_num_threads(1)
+    env = input_affine.InputAffineEnv()
+    return RMBIL(
+        demos, observation_space=env.observation_space, action_space=env.action_space, rng=np.random.default_rng(0), **FAST
+    ).learn(progress_bar=False)
+
+
+def _venv() -> DummyVecEnv:
+    return DummyVecEnv([lambda: RolloutInfoWrapper(input_affine.InputAffineEnv())])
+
+
+def test_learn_returns_self_and_policy_is_sb3(demos) -> None:
+    model = RMBIL(demos, rng=np.random.default_rng(0), **FAST)
+    assert model.learn(progress_bar=False) is model
+    assert isinstance(model.policy, BasePolicy)
+    assert [r.phase for r in model.history] == ["dynamics", "controller", "robust", "generator"]
+
+
+def test_spaces_are_inferred_from_the_demonstrations(demos) -> None:
+    model = RMBIL(demos, **FAST)
+    assert model.observation_space.shape == (2,) and np.all(np.isinf(model.observation_space.high))
+    acts = np.concatenate([t.acts for t in demos])
+    np.testing.assert_allclose(model.action_space.low, acts.min(0))
+    np.testing.assert_allclose(model.action_space.high, acts.max(0))
+
+
+def test_rollout_and_evaluate_policy_work_unchanged(fitted) -> None:
+    venv = _venv()
+    trajs = rollout.rollout(fitted.policy, venv, rollout.make_sample_until(min_episodes=2), rng=np.random.default_rng(0))
+    assert len(trajs) >= 2 and all(len(t) == input_affine.HORIZON for t in trajs)
+    mean, _ = evaluate_policy(fitted.policy, venv, n_eval_episodes=2, warn=False)
+    assert np.isfinite(mean)
+
+
+def test_predict_single_batched_deterministic(fitted) -> None:
+    obs = np.array([[1.0, 0.0], [0.0, 1.0], [-0.5, 0.5]], dtype=np.float32)
+    batch, state = fitted.policy.predict(obs, deterministic=True)
+    single, _ = fitted.policy.predict(obs[0], deterministic=True)
+    assert state is None and batch.shape == (3, 2) and single.shape == (2,)
+    np.testing.assert_allclose(single, batch[0], rtol=1e-6)
+    np.testing.assert_array_equal(batch, fitted.policy.predict(obs, deterministic=True)[0])
+    low, high = fitted.action_space.low, fitted.action_space.high
+    assert np.all(batch >= low) and np.all(batch <= high)
+    # A stochastic reference (z ~ N(0, I)) gives different actions.
+    samples = np.stack([fitted.policy.predict(obs, deterministic=False)[0] for _ in range(5)])
+    assert np.ptp(samples, axis=0).max() > 0
+
+
+def test_gain_can_be_changed_at_inference(fitted) -> None:
+    obs = np.array([[1.2, 0.3]], dtype=np.float32)
+    policy, before = fitted.policy, fitted.policy.gain
+    try:
+        a1 = policy.predict(obs, deterministic=True)[0]
+        fitted.set_gain(10.0)
+        assert policy.gain == 10.0
+        a10 = policy.predict(obs, deterministic=True)[0]
+        assert not np.allclose(a1, a10)
+        policy.gain = [1.0, 2.0]
+        np.testing.assert_allclose(policy.gain, [1.0, 2.0])
+        for bad in (0.0, -1.0, float("nan"), [1.0, 2.0, 3.0]):
+            with pytest.raises(ValueError, match="K_n"):
+                policy.gain = bad
+    finally:
+        policy.gain = before
+
+
+def test_save_load_round_trip_is_exact(fitted, tmp_path) -> None:
+    fitted.set_gain(1.0)
+    path = fitted.save(tmp_path / "model")
+    assert path.endswith(".zip")
+    loaded = RMBIL.load(path, device="cpu")
+    obs = np.random.default_rng(0).normal(size=(16, 2)).astype(np.float32)
+    np.testing.assert_array_equal(
+        fitted.policy.predict(obs, deterministic=True)[0], loaded.policy.predict(obs, deterministic=True)[0]
+    )
+    assert loaded.policy.gain == 1.0 and loaded.config == fitted.config
+    for name in ("dynamics", "controller", "generator", "obs_normalizer"):
+        for (k, v), (_, w) in zip(
+            getattr(fitted, name).state_dict().items(), getattr(loaded, name).state_dict().items(), strict=True
+        ):
+            assert torch.equal(v, w), (name, k)
+
+
+def test_save_never_overwrites_unless_asked(fitted, tmp_path) -> None:
+    target = tmp_path / "model.zip"
+    target.write_bytes(b"user data")
+    with pytest.raises(FileExistsError, match="overwrite=True"):
+        fitted.save(target)
+    assert target.read_bytes() == b"user data"
+    fitted.save(target, overwrite=True)
+    assert zipfile.is_zipfile(target)
+
+
+def test_loading_what_is_not_an_rmbil_model_raises(fitted, tmp_path) -> None:
+    garbage = tmp_path / "garbage.zip"
+    garbage.write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="not a sb3_rmbil.RMBIL model"):
+        RMBIL.load(garbage)
+    other = tmp_path / "other.zip"
+    with zipfile.ZipFile(other, "w") as z:
+        z.writestr("rmbil.json", json.dumps({"format": "something.else"}))
+        z.writestr("state.pth", b"")
+    with pytest.raises(ValueError, match="something.else"):
+        RMBIL.load(other)
+    with pytest.raises(FileNotFoundError):
+        RMBIL.load(tmp_path / "missing.zip")
+
+
+class _Boom:
+    def __reduce__(self):
+        return (print, ("this would have run code",))
+
+
+def test_loading_refuses_pickled_objects(fitted, tmp_path) -> None:
+    path = fitted.save(tmp_path / "model.zip")
+    buffer = io.BytesIO()
+    torch.save({"dynamics": _Boom()}, buffer)
+    evil = tmp_path / "evil.zip"
+    with zipfile.ZipFile(path) as src, zipfile.ZipFile(evil, "w") as dst:
+        dst.writestr("rmbil.json", src.read("rmbil.json"))
+        dst.writestr("state.pth", buffer.getvalue())
+    with pytest.raises(ValueError, match="plain tensors"):
+        RMBIL.load(evil)
+
+
+def test_losses_are_recorded_through_the_imitation_logger(demos, tmp_path) -> None:
+    logger = imit_logger.configure(str(tmp_path), ["csv"])
+    RMBIL(demos, custom_logger=logger, **FAST).learn(progress_bar=False)
+    logger.close()
+    header = (tmp_path / "progress.csv").read_text().splitlines()[0]
+    for key in (
+        "rmbil/dynamics_loss",
+        "rmbil/controller_loss",
+        "rmbil/robust_loss",
+        "rmbil/generator_loss",
+        "rmbil/implied_action_mse",
+    ):
+        assert key in header
+
+
+def test_sigma_zero_is_mbil(demos) -> None:
+    model = RMBIL(demos, **{**FAST, "sigma_x": 0.0}).learn(progress_bar=False)
+    assert model.history[2].status == "skipped"
+
+
+def test_divergence_stops_the_phase_and_keeps_the_last_good_weights(demos) -> None:
+    model = RMBIL(demos, **{**FAST, "dynamics_epochs": 30, "dynamics_lr": 1e8, "max_grad_norm": None})
+    with pytest.warns(RuntimeWarning, match="stopped the dynamics phase"):
+        result = model.train_dynamics(progress_bar=False)
+    assert result.status == "diverged"
+    assert all(torch.isfinite(p).all() for p in model.dynamics.parameters())
+    x = torch.zeros(1, 2)
+    assert torch.isfinite(model.dynamics.rollout(x, torch.zeros(1, 3, 2), 1.0)).all()
+
+
+# ---------------------------------------------------------------------------------------------- bad input
+def _traj(n: int = 20, obs_dim: int = 2, act_dim: int = 2) -> types.Trajectory:
+    rng = np.random.default_rng(0)
+    return types.Trajectory(
+        rng.normal(size=(n + 1, obs_dim)).astype(np.float32), rng.normal(size=(n, act_dim)).astype(np.float32), None, True
+    )
+
+
+def test_non_box_spaces_raise_type_error() -> None:
+    with pytest.raises(TypeError, match="Box action space"):
+        RMBIL([_traj()], observation_space=spaces.Box(-1, 1, (2,)), action_space=spaces.Discrete(3), **FAST)
+    with pytest.raises(TypeError, match="Box observation space"):
+        RMBIL(
+            [_traj()],
+            observation_space=spaces.Dict({"a": spaces.Box(-1, 1, (2,))}),
+            action_space=spaces.Box(-1, 1, (2,)),
+            **FAST,
+        )
+
+
+def test_dict_observations_and_transitions_raise_type_error() -> None:
+    traj = _traj()
+    dict_traj = types.Trajectory(types.DictObs({"a": traj.obs}), traj.acts, None, True)
+    with pytest.raises(TypeError, match="Dict observations"):
+        RMBIL([dict_traj], **FAST)
+    with pytest.raises(TypeError, match="whole trajectories"):
+        RMBIL(types.Transitions(traj.obs[:-1], traj.acts, np.array([{}] * 20), traj.obs[1:], np.zeros(20, bool)), **FAST)
+    with pytest.raises(TypeError, match="not a single Trajectory"):
+        RMBIL(traj, **FAST)
+
+
+def test_too_short_trajectories_raise() -> None:
+    with pytest.raises(ValueError, match="horizon tau=10 needs at least 11 states"):
+        RMBIL([_traj(n=20), _traj(n=9)], **{**FAST, "horizon": 10})
+
+
+def test_dimension_mismatch_raises() -> None:
+    with pytest.raises(ValueError, match=r"expected \(T \+ 1, 3\)"):
+        RMBIL([_traj()], observation_space=spaces.Box(-np.inf, np.inf, (3,)), action_space=spaces.Box(-5, 5, (2,)), **FAST)
+    with pytest.raises(ValueError, match=r"expected \(T, 2\)"):
+        RMBIL([_traj(), _traj(act_dim=3)], **FAST)
+
+
+@pytest.mark.parametrize("where,value", [("obs", np.nan), ("acts", np.inf)])
+def test_non_finite_demonstrations_raise(where: str, value: float) -> None:
+    traj = _traj()
+    getattr(traj, where)[3, 0] = value
+    with pytest.raises(ValueError, match="NaN or inf"):
+        RMBIL([traj], **FAST)
+
+
+def test_unknown_names_and_bad_gain_raise() -> None:
+    with pytest.raises(ValueError, match="valid presets"):
+        RMBIL([_traj()], preset="huge")
+    with pytest.raises(ValueError, match="valid names"):
+        RMBIL([_traj()], **{**FAST, "solver": "rk5"})
+    with pytest.raises(ValueError, match="K_n"):
+        RMBIL([_traj()], **{**FAST, "gain": -0.1})
+    with pytest.raises(TypeError, match="Unknown RMBIL hyperparameter"):
+        RMBIL([_traj()], **{**FAST, "sigma": 0.1})
+    with pytest.raises(ValueError, match="sample_period"):
+        RMBIL([_traj()], sample_period=0.0, **FAST)
+
+
+def test_demonstrations_outside_the_given_action_space_raise() -> None:
+    with pytest.raises(ValueError, match="outside the given space"):
+        RMBIL([_traj()], observation_space=spaces.Box(-np.inf, np.inf, (2,)), action_space=spaces.Box(-0.1, 0.1, (2,)), **FAST)
+
+
+def test_policy_before_data_raises_clearly() -> None:
+    with pytest.raises(RuntimeError, match="no networks yet"):
+        _ = RMBIL(**FAST).policy
+    model = RMBIL(observation_space=spaces.Box(-1, 1, (2,)), action_space=spaces.Box(-1, 1, (2,)), **FAST)
+    with pytest.raises(RuntimeError, match="No demonstrations"):
+        model.train_dynamics()
