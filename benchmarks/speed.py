@@ -1,0 +1,190 @@
+"""Speed of RMBIL's training phases and of ``predict``, against the machine's fp32 matmul peak and imitation's BC.
+
+Run ``python -m benchmarks.speed`` (add ``--presets default paper`` or ``--threads N``). For each preset it times one
+training iteration (one batch) of every phase at Hopper-sized dimensions (obs 11, act 3), counts the vector-field
+evaluations the solver made, and reports:
+
+* transitions/s: state transitions integrated per second (batch x horizon / time of one iteration);
+* GFLOP/s and share of peak: the matmul FLOPs of forward + backward over the time, against the best ``torch.mm``
+  rate measured in the same run. A trained network's backward costs twice its forward (input and weight gradients),
+  so it counts 3x its forward FLOPs; the frozen dynamics of the controller phases only back-propagates to its input
+  and counts 2x;
+* ``predict`` latency on one observation against imitation's BC policy with the same hidden layers (4 x 320 ELU, the
+  paper's baseline size: RMBIL's inference path is decoder 2 x 320 + controller 2 x 320).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from collections.abc import Callable
+
+import gymnasium as gym
+import numpy as np
+import torch
+from imitation.algorithms import bc
+from imitation.data import types
+from torch import nn
+
+from sb3_rmbil import RMBIL
+
+OBS_DIM, ACT_DIM = 11, 3
+
+
+def matmul_peak_gflops(sizes: tuple[int, ...] = (256, 512, 1024, 2048), repeats: int = 5) -> float:
+    """Best fp32 ``torch.mm`` rate over ``sizes``, in GFLOP/s."""
+    best = 0.0
+    for n in sizes:
+        a, b = torch.randn(n, n), torch.randn(n, n)
+        torch.mm(a, b)
+        reps = max(1, int(2e9 / (2 * n**3)))
+        for _ in range(repeats):
+            start = time.perf_counter()
+            for _ in range(reps):
+                torch.mm(a, b)
+            best = max(best, 2 * n**3 * reps / (time.perf_counter() - start) / 1e9)
+    return best
+
+
+def _linear_flops(module: nn.Module) -> int:
+    """Forward FLOPs per sample of all ``nn.Linear`` layers in ``module``."""
+    return sum(2 * m.in_features * m.out_features for m in module.modules() if isinstance(m, nn.Linear))
+
+
+def _synthetic_demos(n: int = 8, length: int = 300, seed: int = 0) -> list[types.Trajectory]:
+    rng = np.random.default_rng(seed)
+    trajs = []
+    for _ in range(n):
+        obs = np.cumsum(rng.normal(scale=0.05, size=(length + 1, OBS_DIM)), axis=0).astype(np.float32)
+        trajs.append(types.Trajectory(obs, rng.uniform(-1, 1, size=(length, ACT_DIM)).astype(np.float32), None, True))
+    return trajs
+
+
+class _EvalCounter:
+    """Counts calls of a module's forward (vector-field evaluations)."""
+
+    def __init__(self, module: nn.Module) -> None:
+        self.calls = 0
+        module.register_forward_hook(self._hook)
+
+    def _hook(self, *_) -> None:
+        self.calls += 1
+
+
+def _time(fn: Callable[[], None], repeats: int) -> float:
+    fn()  # warm-up
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def time_phases(preset: str, repeats: int) -> dict[str, dict[str, float]]:
+    """Times one iteration of each phase of ``preset``; returns per-phase seconds, transitions/s and GFLOP/s."""
+    model = RMBIL(_synthetic_demos(), preset=preset, rng=np.random.default_rng(0), device="cpu")
+    cfg, data = model.config, model._data
+    counter = _EvalCounter(model.dynamics.field)
+    batch = data.starts[: cfg.batch_size]
+    if len(batch) < cfg.batch_size:
+        batch = data.starts[torch.randint(len(data.starts), (cfg.batch_size,))]
+    f_dyn, f_ctrl, f_gen = _linear_flops(model.dynamics.field), _linear_flops(model.controller), _linear_flops(model.generator)
+
+    def dynamics_step() -> None:
+        states, actions = data.windows(batch, cfg.horizon)
+        loss = torch.mean((model.dynamics.rollout(states[:, 0], actions, model.sample_period)[:, 1:] - states[:, 1:]) ** 2)
+        loss.backward()
+
+    def controller_step(noise: bool) -> Callable[[], None]:
+        from sb3_rmbil.noise_injection import StateNoiseInjection
+
+        injection = StateNoiseInjection(cfg.sigma_x, cfg.noise_mode, cfg.noise_target) if noise else None
+
+        def run() -> None:
+            model.dynamics.requires_grad_(False)
+            loss, _ = model._tracking_loss(batch, injection)
+            loss.backward()
+            model.dynamics.requires_grad_(True)
+
+        return run
+
+    def generator_step() -> None:
+        loss, _, _ = model.generator.loss(data.states[batch + 1], data.states[batch], cfg.kl_weight)
+        loss.backward()
+
+    results = {}
+    for phase, fn, per_transition_flops in (
+        ("dynamics", dynamics_step, None),
+        ("controller", controller_step(False), f_ctrl),
+        ("robust", controller_step(True), f_ctrl),
+        ("generator", generator_step, f_gen),
+    ):
+        counter.calls = 0
+        seconds = _time(fn, repeats)
+        evals = counter.calls / (repeats + 1)
+        transitions = cfg.batch_size * (1 if phase == "generator" else cfg.horizon)
+        dyn_factor = {"dynamics": 3, "controller": 2, "robust": 2, "generator": 0}[phase]
+        flops = dyn_factor * evals * cfg.batch_size * f_dyn + 3 * transitions * (per_transition_flops or 0)
+        results[phase] = {
+            "seconds_per_iteration": seconds,
+            "transitions_per_s": transitions / seconds,
+            "field_evals_per_transition": evals / max(cfg.horizon, 1) if phase != "generator" else 0.0,
+            "gflops": flops / seconds / 1e9,
+        }
+    return results
+
+
+def predict_latency(repeats: int = 2000) -> dict[str, float]:
+    """Median ``predict`` time on one observation: RMBIL's policy against BC's with the same hidden layers."""
+    obs_space = gym.spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32)
+    act_space = gym.spaces.Box(-1, 1, (ACT_DIM,), np.float32)
+    rmbil = RMBIL(_synthetic_demos(2, 50), observation_space=obs_space, action_space=act_space, preset="default")
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    bc_policy = ActorCriticPolicy(obs_space, act_space, lambda _: 1e-3, net_arch=[320] * 4, activation_fn=nn.ELU)
+    bc_trainer = bc.BC(observation_space=obs_space, action_space=act_space, rng=np.random.default_rng(0), policy=bc_policy)
+    obs = np.zeros(OBS_DIM, dtype=np.float32)
+    out = {}
+    for name, policy in (("rmbil", rmbil.policy), ("bc", bc_trainer.policy)):
+        policy.set_training_mode(False)
+        out[f"{name}_predict_us"] = _time(lambda p=policy: p.predict(obs, deterministic=True), repeats) * 1e6
+    out["ratio"] = out["rmbil_predict_us"] / out["bc_predict_us"]
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--presets", nargs="+", default=["default", "paper"])
+    parser.add_argument("--threads", type=int, default=torch.get_num_threads())
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--json", help="also write the results to this file")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    peak = matmul_peak_gflops()
+    report = {"threads": args.threads, "matmul_peak_gflops": peak, "presets": {}}
+    print(f"fp32 matmul peak ({args.threads} threads): {peak:.0f} GFLOP/s")
+    print(f"{'preset':8} {'phase':10} {'ms/iter':>9} {'transitions/s':>14} {'evals/trans':>11} {'GFLOP/s':>8} {'% peak':>7}")
+    for preset in args.presets:
+        phases = time_phases(preset, args.repeats)
+        report["presets"][preset] = phases
+        for phase, r in phases.items():
+            print(
+                f"{preset:8} {phase:10} {1e3 * r['seconds_per_iteration']:9.1f} {r['transitions_per_s']:14,.0f} "
+                f"{r['field_evals_per_transition']:11.1f} {r['gflops']:8.1f} {100 * r['gflops'] / peak:6.0f}%"
+            )
+    latency = predict_latency()
+    report["predict"] = latency
+    print(
+        f"predict, one observation: RMBIL {latency['rmbil_predict_us']:.0f} us, BC (4x320) {latency['bc_predict_us']:.0f} us, "
+        f"ratio {latency['ratio']:.2f}"
+    )
+    if args.json:
+        with open(args.json, "x") as f:
+            json.dump(report, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
