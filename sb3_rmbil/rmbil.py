@@ -26,6 +26,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
 import tqdm
@@ -36,6 +37,7 @@ from imitation.util import logger as imit_logger
 from stable_baselines3.common.utils import get_device
 from torch import nn
 
+from sb3_rmbil import diagnostics
 from sb3_rmbil.controller import NDIController, closed_loop_rollout
 from sb3_rmbil.data import WindowDataset, check_box, validate_demonstrations
 from sb3_rmbil.dynamics import ActuatedNeuralODE
@@ -466,6 +468,38 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
         """SB3-style alias of :meth:`train` that returns self, so ``RMBIL(demos).learn()`` works."""
         self.train(progress_bar=progress_bar, **epochs)
         return self
+
+    def diagnose(
+        self,
+        trajectories: Sequence[types.Trajectory],
+        env: gym.Env | None = None,
+        open_loop_steps: Sequence[int] = (1, 10, 50),
+    ) -> dict[str, float]:
+        """Measures the fit on held-out demonstrations and records it under ``rmbil/diagnostics/...``.
+
+        Args:
+            trajectories: Held-out demonstrations (not the training ones, for an honest figure).
+            env: The env they came from; enables the input-sensitivity check (it sets MuJoCo states, and is not
+                training interaction).
+            open_loop_steps: Steps at which the open-loop state error is reported.
+
+        Returns:
+            The measurements: implied action MSE, open-loop MSE per step, and with ``env`` the input-sensitivity
+            R^2 and cosine (see :mod:`sb3_rmbil.diagnostics`).
+        """
+        trajs, _, _ = validate_demonstrations(
+            trajectories, max(open_loop_steps) + 1, self.observation_space, self.action_space
+        )
+        out = {"implied_action_mse": diagnostics.implied_action_error(self, trajs)}
+        for step, err in diagnostics.open_loop_error(self, trajs, open_loop_steps).items():
+            out[f"open_loop_mse_{step}"] = err
+        if env is not None:
+            for key, value in diagnostics.input_sensitivity(self, env, trajs).items():
+                out[f"input_sensitivity_{key}"] = value
+        for key, value in out.items():
+            self.logger.record(f"rmbil/diagnostics/{key}", value)
+        self.logger.dump(self._logged_epochs)
+        return out
 
     # ------------------------------------------------------------------ save / load
     def save(self, path: str | os.PathLike, overwrite: bool = False) -> str:

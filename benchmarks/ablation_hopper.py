@@ -1,0 +1,169 @@
+"""Ablation of the options that make RMBIL imitate on Hopper-v4 (no interaction during training).
+
+Each cell is (variant, number of demonstrations, seed). Variants that share the dynamics settings share one trained
+Neural ODE and one CVAE per (n_demos, seed), cached under the run folder, so the table isolates the controller
+options. Every cell records its fit time, the diagnostics of :meth:`sb3_rmbil.RMBIL.diagnose` on held-out
+demonstrations, and the return over evaluation episodes (termination honoured, normalized with the shipped
+reference returns).
+
+Run ``python -m benchmarks.ablation_hopper --variants paper,ac --demos 50 --seeds 0 --episodes 10``. Finished cells
+are skipped; nothing already written is overwritten.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from sb3_rmbil import RMBIL, demos
+
+ENV_ID = "Hopper-v4"
+HELD_OUT = 5  # deterministic-kind episodes used for the diagnostics (never trained on)
+
+#: Settings of the Neural ODE and CVAE shared by every variant (one fit per n_demos and seed).
+BASE: dict[str, Any] = dict(
+    preset="default",
+    dynamics_epochs=40,
+    generator_epochs=40,
+    lr_decay_every=15,
+    max_windows_per_epoch=20480,
+)
+
+#: The variants: overrides of the controller phases (``dynamics_structure`` forks the cached dynamics).
+VARIANTS: dict[str, dict[str, Any]] = {
+    # The paper's procedure at CPU size: K_n = 0.1, tau = 10, every-step noise 0.25 (Table 3).
+    "paper": dict(sigma_x=0.25, noise_mode="every_step"),
+    "mbil": dict(sigma_x=0.0),
+    # (f) action consistency (beyond the paper): + ||pi(K_n (x_{t+1} - x_t), x_t) - u_t||^2 on the expert's states.
+    "ac": dict(action_consistency=1.0, sigma_x=0.0),
+    "ac+noise": dict(action_consistency=1.0, sigma_x=0.05, noise_mode="every_step"),
+    "ac+noise0.25": dict(action_consistency=1.0, sigma_x=0.25, noise_mode="every_step"),
+    # (d) K_n at training.
+    "ac+noise,K1": dict(action_consistency=1.0, sigma_x=0.05, noise_mode="every_step", gain=1.0),
+    # (b) longer horizon.
+    "ac+noise,tau25": dict(action_consistency=1.0, sigma_x=0.05, noise_mode="every_step", horizon=25),
+    # (a) structured input-affine dynamics.
+    "affine+ac+noise": dict(action_consistency=1.0, sigma_x=0.05, noise_mode="every_step", dynamics_structure="input_affine"),
+}
+CONTROLLER = dict(controller_epochs=40, robust_epochs=20)
+
+
+def _evaluate(model: RMBIL, episodes: int, seed: int, gain: float | None = None) -> list[float]:
+    venv = DummyVecEnv([lambda: gym.make(ENV_ID)])
+    venv.seed(seed)
+    if gain is not None:
+        model.policy.gain = gain
+    returns, _ = evaluate_policy(model.policy, venv, n_eval_episodes=episodes, return_episode_rewards=True, warn=False)
+    return [float(r) for r in returns]
+
+
+def _dynamics(run: Path, n_demos: int, seed: int, structure: str, trajs, env) -> tuple[RMBIL, float]:
+    """The shared Neural ODE + CVAE of (n_demos, seed, structure): trained once, then loaded."""
+    path = run / "cache" / f"dynamics_{structure}_{n_demos}demos_seed{seed}.zip"
+    kwargs = dict(
+        observation_space=env.observation_space,
+        action_space=env.action_space,
+        sample_period=env.unwrapped.dt,
+        dynamics_structure=structure,
+    )
+    if path.exists():
+        return RMBIL.load(path, demonstrations=trajs), json.loads(path.with_suffix(".json").read_text())["seconds"]
+    torch.manual_seed(seed)
+    model = RMBIL(trajs, rng=np.random.default_rng(seed), **kwargs, **BASE)
+    start = time.perf_counter()
+    model.train_dynamics()
+    model.train_generator()
+    seconds = time.perf_counter() - start
+    model.save(path)
+    path.with_suffix(".json").write_text(json.dumps({"seconds": seconds}))
+    return model, seconds
+
+
+def run_cell(run: Path, variant: str, n_demos: int, seed: int, episodes: int, kind: str) -> dict[str, Any]:
+    """Fits and evaluates one cell; returns its record."""
+    env = gym.make(ENV_ID)
+    trajs = demos.load(ENV_ID, n_demos, kind=kind)
+    held_out = demos.load(ENV_ID, 50, kind="deterministic" if kind == "stochastic" else "stochastic")[-HELD_OUT:]
+    overrides = {**CONTROLLER, **VARIANTS[variant]}
+    structure = overrides.pop("dynamics_structure", "mlp")
+    base, dyn_seconds = _dynamics(run, n_demos, seed, structure, trajs, env)
+    model = copy.deepcopy(base)
+    model.config = dataclasses.replace(model.config, **overrides)
+    if overrides.get("gain") is not None:
+        model.controller.nu_scale.mul_(overrides["gain"] / base.config.gain)
+    if overrides.get("horizon") is not None:
+        model.set_demonstrations(trajs)
+    torch.manual_seed(seed)
+    start = time.perf_counter()
+    model.train_controller()
+    model.train_robust()
+    ctrl_seconds = time.perf_counter() - start
+    diag = model.diagnose(held_out, env)
+    record: dict[str, Any] = {
+        "variant": variant,
+        "n_demos": n_demos,
+        "seed": seed,
+        "kind": kind,
+        "overrides": VARIANTS[variant],
+        "fit_seconds": dyn_seconds + ctrl_seconds,
+        "controller_seconds": ctrl_seconds,
+        "diagnostics": diag,
+        "history": [dataclasses.asdict(r) for r in model.history],
+        "returns": {},
+    }
+    for gain in (model.config.gain, 1.0, 10.0):
+        returns = _evaluate(model, episodes, 10_000 + seed, gain)
+        record["returns"][str(gain)] = {
+            "raw": returns,
+            "mean": float(np.mean(returns)),
+            "normalized": float(np.mean(demos.normalize_return(ENV_ID, np.array(returns)))),
+        }
+    return record
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--variants", default=",".join(VARIANTS))
+    parser.add_argument("--demos", default="50")
+    parser.add_argument("--seeds", default="0")
+    parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--kind", default="stochastic", choices=demos.KINDS)
+    parser.add_argument("--run", default="benchmarks/results/ablation_hopper")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    run = Path(args.run)
+    (run / "cells").mkdir(parents=True, exist_ok=True)
+    for n_demos in [int(n) for n in args.demos.split(",")]:
+        for seed in [int(s) for s in args.seeds.split(",")]:
+            for variant in args.variants.split(","):
+                if variant not in VARIANTS:
+                    raise SystemExit(f"Unknown variant {variant!r}; valid: {sorted(VARIANTS)}")
+                cell = run / "cells" / f"{variant}_{args.kind}_{n_demos}demos_seed{seed}.json"
+                if cell.exists():
+                    continue
+                record = run_cell(run, variant, n_demos, seed, args.episodes, args.kind)
+                with open(cell, "x") as f:
+                    json.dump(record, f, indent=1)
+                best = max(record["returns"].items(), key=lambda kv: kv[1]["mean"])
+                print(
+                    f"{variant:18} {n_demos:3d} demos seed {seed}: fit {record['fit_seconds']:.0f} s, "
+                    + ", ".join(f"K_n={g}: {r['mean']:.0f} ({r['normalized']:.2f})" for g, r in record["returns"].items())
+                    + f" | implied action mse {record['diagnostics']['implied_action_mse']:.4f}, "
+                    f"sensitivity R2 {record['diagnostics']['input_sensitivity_r2']:.2f}, best K_n {best[0]}",
+                    flush=True,
+                )
+
+
+if __name__ == "__main__":
+    main()

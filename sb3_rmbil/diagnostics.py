@@ -1,0 +1,130 @@
+"""Diagnostics of a fit: does the model know what an action does, and does the controller act like the expert?
+
+Three measurements, all on held-out demonstrations (none needs training interaction):
+
+* :func:`implied_action_error`: the controller's action on the expert's own states, tracking the expert's next state,
+  against the expert's action (normalized MSE). Proposition 3.1 says it should be small when the model is right.
+* :func:`open_loop_error`: the Neural ODE's open-loop state error after 1, 10, 50 ... steps under the demonstrated
+  actions (normalized MSE), from every window start.
+* :func:`input_sensitivity`: how well the learned ``df/du`` predicts the change of the next state when the action is
+  perturbed, as an R^2 against MuJoCo's answer. This needs the env (to set states and step them), so it is an
+  evaluation-time check; it is the measurement behind ``NOTES.md``'s finding that expert-only deterministic data
+  leaves the action's effect unidentified (R^2 0.31 against 0.88 on stochastic demonstrations).
+
+:meth:`sb3_rmbil.rmbil.RMBIL.diagnose` runs all of them and records them under ``rmbil/diagnostics/...``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+import gymnasium as gym
+import numpy as np
+import torch
+from imitation.data import types
+
+if TYPE_CHECKING:  # pragma: no cover
+    from sb3_rmbil.rmbil import RMBIL
+
+
+def _normalized(model: RMBIL, trajs: Sequence[types.Trajectory]) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+    with torch.no_grad():
+        states = [model.obs_normalizer(torch.as_tensor(np.asarray(t.obs, np.float32), device=model.device)) for t in trajs]
+        actions = [model.act_normalizer(torch.as_tensor(np.asarray(t.acts, np.float32), device=model.device)) for t in trajs]
+    return states, actions
+
+
+@torch.no_grad()
+def implied_action_error(model: RMBIL, trajs: Sequence[types.Trajectory]) -> float:
+    """Normalized MSE between ``pi_phi(K_n (x_{t+1} - x_t), x_t)`` (training gain) and the expert's ``u_t``."""
+    states, actions = _normalized(model, trajs)
+    x, x_next, u = torch.cat([s[:-1] for s in states]), torch.cat([s[1:] for s in states]), torch.cat(actions)
+    return torch.mean((model.controller.track(x, x_next, model.config.gain) - u) ** 2).item()
+
+
+@torch.no_grad()
+def open_loop_error(
+    model: RMBIL, trajs: Sequence[types.Trajectory], steps: Sequence[int] = (1, 10, 50), max_starts: int = 512
+) -> dict[int, float]:
+    """Normalized state MSE after each of ``steps`` open-loop steps, averaged over up to ``max_starts`` starts."""
+    states, actions = _normalized(model, trajs)
+    horizon = max(steps)
+    starts = [(k, i) for k, s in enumerate(states) for i in range(0, len(s) - horizon - 1, max(1, horizon // 2))]
+    if not starts:
+        raise ValueError(f"open_loop_error needs trajectories longer than {horizon} steps.")
+    pick = np.random.default_rng(0).permutation(len(starts))[:max_starts]
+    x0 = torch.stack([states[starts[j][0]][starts[j][1]] for j in pick])
+    u = torch.stack([actions[starts[j][0]][starts[j][1] : starts[j][1] + horizon] for j in pick])
+    true = torch.stack([states[starts[j][0]][starts[j][1] : starts[j][1] + horizon + 1] for j in pick])
+    pred = model.dynamics.rollout(x0, u, model.sample_period)
+    return {s: torch.mean((pred[:, s] - true[:, s]) ** 2).item() for s in steps}
+
+
+def _set_state_from_obs(env: gym.Env, obs: np.ndarray) -> None:
+    """Sets a MuJoCo locomotion env (obs = qpos[1:], qvel) to ``obs``, with the x position at 0."""
+    unwrapped = env.unwrapped
+    nq, nv = unwrapped.model.nq, unwrapped.model.nv
+    if obs.shape[0] != nq - 1 + nv:
+        name = env.spec.id if env.spec else type(unwrapped).__name__
+        raise ValueError(
+            f"input_sensitivity needs observations (qpos[1:], qvel) of a MuJoCo locomotion env; {name} "
+            f"has nq={nq}, nv={nv} but observations of size {obs.shape[0]}."
+        )
+    unwrapped.set_state(np.concatenate([[0.0], obs[: nq - 1]]), obs[nq - 1 :])
+
+
+@torch.no_grad()
+def input_sensitivity(
+    model: RMBIL,
+    env: gym.Env,
+    trajs: Sequence[types.Trajectory],
+    n_states: int = 400,
+    action_noise: float = 0.3,
+    seed: int = 0,
+) -> dict[str, float]:
+    """R^2 and mean cosine of the model's predicted effect of an action perturbation against MuJoCo's.
+
+    For demonstration states ``x`` with actions ``u``, and ``u' = clip(u + N(0, action_noise^2))``, compares the
+    model's ``x_hat(x, u') - x_hat(x, u)`` with the env's ``x(x, u') - x(x, u)``, in normalized units.
+
+    Args:
+        model: A fitted RMBIL.
+        env: The env the demonstrations came from (a MuJoCo locomotion env: Hopper, Walker2d, HalfCheetah).
+        trajs: Held-out demonstrations.
+        n_states: Number of demonstration states to test.
+        action_noise: Standard deviation of the action perturbation (raw units).
+        seed: Seed of the state choice and the perturbations.
+
+    Returns:
+        ``{"r2", "cosine", "true_effect_rms", "one_step_rms"}``.
+    """
+    rng = np.random.default_rng(seed)
+    obs = np.concatenate([np.asarray(t.obs[:-1], np.float64) for t in trajs])
+    acts = np.concatenate([np.asarray(t.acts, np.float64) for t in trajs])
+    pick = rng.choice(len(obs), size=min(n_states, len(obs)), replace=False)
+    low, high = env.action_space.low, env.action_space.high
+    env.reset(seed=seed)
+    true_next = {"u": [], "v": []}
+    perturbed = np.clip(acts[pick] + action_noise * rng.standard_normal(acts[pick].shape), low, high)
+    for j, i in enumerate(pick):
+        for key, action in (("u", acts[i]), ("v", perturbed[j])):
+            _set_state_from_obs(env, obs[i])
+            true_next[key].append(env.unwrapped.step(action)[0])
+    norm = model.obs_normalizer
+    x = norm(torch.as_tensor(obs[pick], dtype=torch.float32))
+    true_u = norm(torch.as_tensor(np.array(true_next["u"]), dtype=torch.float32))
+    true_v = norm(torch.as_tensor(np.array(true_next["v"]), dtype=torch.float32))
+    pred_u = model.dynamics.step(
+        x, model.act_normalizer(torch.as_tensor(acts[pick], dtype=torch.float32)), model.sample_period
+    )
+    pred_v = model.dynamics.step(x, model.act_normalizer(torch.as_tensor(perturbed, dtype=torch.float32)), model.sample_period)
+    d_true, d_pred = true_v - true_u, pred_v - pred_u
+    r2 = 1.0 - torch.sum((d_pred - d_true) ** 2) / torch.sum(d_true**2)
+    cosine = torch.nn.functional.cosine_similarity(d_pred, d_true, dim=-1).mean()
+    return {
+        "r2": r2.item(),
+        "cosine": cosine.item(),
+        "true_effect_rms": torch.sqrt(torch.mean(d_true**2)).item(),
+        "one_step_rms": torch.sqrt(torch.mean((pred_u - true_u) ** 2)).item(),
+    }
