@@ -131,6 +131,7 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
         self._policy: RMBILPolicy | None = None
         self.history: list[PhaseResult] = []
         self._logged_epochs = 0
+        self._curriculum_horizon: int | None = None  # set by the controller phase's horizon curriculum
         if observation_space is not None and action_space is not None:
             self._build(observation_space, action_space)
         super().__init__(demonstrations=demonstrations, custom_logger=custom_logger or imit_logger.configure(format_strs=[]))
@@ -240,6 +241,7 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
         loss_fn: Callable[[torch.Tensor], tuple[torch.Tensor, dict[str, float]]],
         diagnostics: Callable[[], dict[str, float]] | None,
         progress_bar: bool,
+        on_epoch: Callable[[int], None] | None = None,
     ) -> PhaseResult:
         """The loop shared by all phases: epochs of shuffled batches, lr decay, tolerance stop, divergence guard."""
         cfg = self.config
@@ -262,6 +264,8 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
                 )
             else:
                 picks = torch.randperm(len(indices), generator=self._torch_gen, device=self.device)
+            if on_epoch is not None:
+                on_epoch(epoch)
             total, count, bad = 0.0, 0, None
             for batch in indices[picks].split(cfg.batch_size):
                 loss, _ = loss_fn(batch)
@@ -305,7 +309,7 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
             self.logger.dump(self._logged_epochs)
             self._logged_epochs += 1
             bar.set_postfix(loss=f"{epoch_loss:.3g}")
-            if epoch_loss < tol:
+            if epoch_loss < tol and self._controller_horizon == cfg.horizon:  # no early stop mid-curriculum
                 status = "converged"
                 break
             scheduler.step()
@@ -316,7 +320,7 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
 
     def _tracking_loss(self, batch: torch.Tensor, noise: StateNoiseInjection | None) -> tuple[torch.Tensor, dict]:
         data, cfg = self._require_data(), self.config
-        states, actions = data.windows(batch, cfg.horizon)
+        states, actions = data.windows(batch, self._controller_horizon)
         pred, _ = closed_loop_rollout(
             self.dynamics,
             self.controller,
@@ -332,6 +336,16 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
             implied = self.controller.track(states[:, :-1], states[:, 1:], cfg.gain)
             loss = loss + cfg.action_consistency * torch.mean((implied - actions) ** 2)
         return loss, {}
+
+    @property
+    def _controller_horizon(self) -> int:
+        return self._curriculum_horizon or self.config.horizon
+
+    def _curriculum(self, epoch: int) -> None:
+        """Horizon of the controller phases at ``epoch``: grows from 1 to ``horizon`` over ``horizon_curriculum``."""
+        cfg = self.config
+        ramp = cfg.horizon_curriculum
+        self._curriculum_horizon = cfg.horizon if ramp == 0 else min(cfg.horizon, 1 + (cfg.horizon - 1) * epoch // ramp)
 
     def train_dynamics(self, n_epochs: int | None = None, progress_bar: bool = True) -> PhaseResult:
         """Phase 1: fits ``f_theta`` to the multi-step state error ``L_theta(tau)`` (Algorithm 1, lines 1-7)."""
@@ -358,17 +372,21 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
         """Phase 2: trains ``pi_phi`` in closed loop through the frozen dynamics (Algorithm 1, lines 8-12)."""
         data, cfg = self._require_data(), self.config
         with _Freeze([self.dynamics]):
-            return self._run_phase(
-                "controller",
-                self.controller,
-                cfg.controller_lr,
-                cfg.controller_epochs if n_epochs is None else n_epochs,
-                cfg.controller_tol,
-                data.starts,
-                lambda batch: self._tracking_loss(batch, None),
-                self._controller_diagnostics,
-                progress_bar,
-            )
+            try:
+                return self._run_phase(
+                    "controller",
+                    self.controller,
+                    cfg.controller_lr,
+                    cfg.controller_epochs if n_epochs is None else n_epochs,
+                    cfg.controller_tol,
+                    data.starts,
+                    lambda batch: self._tracking_loss(batch, None),
+                    self._controller_diagnostics,
+                    progress_bar,
+                    self._curriculum,
+                )
+            finally:
+                self._curriculum_horizon = None
 
     def train_robust(self, n_epochs: int | None = None, progress_bar: bool = True) -> PhaseResult:
         """Phase 3: refines ``pi_phi`` with noise ``sigma_x`` on the internal state (Algorithm 1, lines 13-17).
@@ -398,7 +416,12 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
         data, cfg = self._require_data(), self.config
 
         def loss_fn(batch: torch.Tensor) -> tuple[torch.Tensor, dict]:
-            loss, _, _ = self.generator.loss(data.states[batch + 1], data.states[batch], cfg.kl_weight)
+            condition = data.states[batch]
+            if cfg.generator_noise > 0:
+                condition = condition + cfg.generator_noise * torch.randn(
+                    condition.shape, generator=self._torch_gen, device=self.device
+                )
+            loss, _, _ = self.generator.loss(data.states[batch + 1], condition, cfg.kl_weight)
             return loss, {}
 
         return self._run_phase(

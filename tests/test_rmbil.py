@@ -260,3 +260,25 @@ def test_policy_before_data_raises_clearly() -> None:
     model = RMBIL(observation_space=spaces.Box(-1, 1, (2,)), action_space=spaces.Box(-1, 1, (2,)), **FAST)
     with pytest.raises(RuntimeError, match="No demonstrations"):
         model.train_dynamics()
+
+
+def test_horizon_curriculum_grows_to_the_full_horizon(demos) -> None:
+    model = RMBIL(demos, **{**FAST, "horizon": 6, "horizon_curriculum": 5})
+    seen = []
+    original = model._tracking_loss
+
+    def spy(batch, noise):
+        seen.append(model._controller_horizon)
+        return original(batch, noise)
+
+    model._tracking_loss = spy
+    model.train_controller(7, progress_bar=False)
+    assert seen[0] == 1 and seen[-1] == 6 and sorted(seen) == seen
+    assert model._controller_horizon == 6  # reset after the phase
+
+
+def test_generator_noise_option_trains(demos) -> None:
+    model = RMBIL(demos, **{**FAST, "generator_noise": 0.3})
+    assert model.train_generator(2, progress_bar=False).status in ("max_epochs", "converged")
+    with pytest.raises(ValueError, match="generator_noise"):
+        RMBIL(demos, **{**FAST, "generator_noise": -1.0})
