@@ -34,9 +34,9 @@ HELD_OUT = 5  # deterministic-kind episodes used for the diagnostics (never trai
 #: Settings of the Neural ODE and CVAE shared by every variant (one fit per n_demos and seed).
 BASE: dict[str, Any] = dict(
     preset="default",
-    dynamics_epochs=40,
+    dynamics_epochs=60,
     generator_epochs=40,
-    lr_decay_every=15,
+    lr_decay_every=20,
     max_windows_per_epoch=20480,
 )
 
@@ -49,6 +49,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "ac": dict(action_consistency=1.0, sigma_x=0.0),
     "ac+noise": dict(action_consistency=1.0, sigma_x=0.05, noise_mode="every_step"),
     "ac+noise0.25": dict(action_consistency=1.0, sigma_x=0.25, noise_mode="every_step"),
+    # (c) references that lead back onto the demonstrations: noise on the CVAE's condition.
+    "ac+gen": dict(action_consistency=1.0, sigma_x=0.0, generator_noise=0.1),
+    "ac+noise+gen": dict(action_consistency=1.0, sigma_x=0.05, noise_mode="every_step", generator_noise=0.1),
     # (d) K_n at training.
     "ac+noise,K1": dict(action_consistency=1.0, sigma_x=0.05, noise_mode="every_step", gain=1.0),
     # (b) longer horizon.
@@ -56,7 +59,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # (a) structured input-affine dynamics.
     "affine+ac+noise": dict(action_consistency=1.0, sigma_x=0.05, noise_mode="every_step", dynamics_structure="input_affine"),
 }
-CONTROLLER = dict(controller_epochs=40, robust_epochs=20)
+CONTROLLER = dict(controller_epochs=25, robust_epochs=15)
+#: Variant keys that need their own CVAE (the cached one is trained with the defaults).
+GENERATOR_KEYS = ("generator_noise", "latent_dim", "kl_weight")
 
 
 def _evaluate(model: RMBIL, episodes: int, seed: int, gain: float | None = None) -> list[float]:
@@ -68,15 +73,14 @@ def _evaluate(model: RMBIL, episodes: int, seed: int, gain: float | None = None)
     return [float(r) for r in returns]
 
 
+def _spaces(env: gym.Env) -> dict[str, Any]:
+    return dict(observation_space=env.observation_space, action_space=env.action_space, sample_period=env.unwrapped.dt)
+
+
 def _dynamics(run: Path, n_demos: int, seed: int, structure: str, trajs, env) -> tuple[RMBIL, float]:
     """The shared Neural ODE + CVAE of (n_demos, seed, structure): trained once, then loaded."""
     path = run / "cache" / f"dynamics_{structure}_{n_demos}demos_seed{seed}.zip"
-    kwargs = dict(
-        observation_space=env.observation_space,
-        action_space=env.action_space,
-        sample_period=env.unwrapped.dt,
-        dynamics_structure=structure,
-    )
+    kwargs = dict(**_spaces(env), dynamics_structure=structure)
     if path.exists():
         return RMBIL.load(path, demonstrations=trajs), json.loads(path.with_suffix(".json").read_text())["seconds"]
     torch.manual_seed(seed)
@@ -106,6 +110,9 @@ def run_cell(run: Path, variant: str, n_demos: int, seed: int, episodes: int, ki
         model.set_demonstrations(trajs)
     torch.manual_seed(seed)
     start = time.perf_counter()
+    if any(key in overrides for key in GENERATOR_KEYS):
+        model.generator.load_state_dict(type(model)(trajs, **_spaces(env), **BASE).generator.state_dict())
+        model.train_generator()
     model.train_controller()
     model.train_robust()
     ctrl_seconds = time.perf_counter() - start

@@ -60,6 +60,7 @@ class RMBILConfig:
         generator_noise: Standard deviation of Gaussian noise on the CVAE's condition ``c`` in training (normalized
             units), with the clean next state as target: from a perturbed state the decoder then proposes a reference
             that leads back onto the demonstrations. Beyond the paper; 0 turns it off.
+        dynamics_weight_decay: Decoupled weight decay (AdamW) of ``f_theta``, a regularizer of the dynamics.
         horizon_curriculum: Epochs over which the controller phases' horizon grows linearly from 1 to ``horizon``;
             0 uses ``horizon`` from the first epoch.
         max_windows_per_epoch: If set, each epoch samples at most this many windows (with replacement), bounding the
@@ -100,6 +101,7 @@ class RMBILConfig:
     kl_weight: float = 1.0
     action_consistency: float = 0.0
     generator_noise: float = 0.0
+    dynamics_weight_decay: float = 0.0
     horizon_curriculum: int = 0
     max_windows_per_epoch: int | None = None
     max_grad_norm: float | None = 10.0
@@ -119,8 +121,9 @@ class RMBILConfig:
             raise ValueError(f"gain (K_n) must be > 0, got {self.gain}; the paper trains with 0.1.")
         if self.horizon < 1:
             raise ValueError(f"horizon (tau) must be >= 1, got {self.horizon}.")
-        if self.generator_noise < 0 or self.horizon_curriculum < 0 or self.action_consistency < 0:
-            raise ValueError("generator_noise, horizon_curriculum and action_consistency must be >= 0.")
+        for name in ("generator_noise", "horizon_curriculum", "action_consistency", "dynamics_weight_decay"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}.")
         if self.sigma_x < 0:
             raise ValueError(f"sigma_x must be >= 0, got {self.sigma_x}; use 0 for MBIL.")
         for name in ("batch_size", "latent_dim", "substeps", "lr_decay_every"):

@@ -242,6 +242,7 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
         diagnostics: Callable[[], dict[str, float]] | None,
         progress_bar: bool,
         on_epoch: Callable[[int], None] | None = None,
+        weight_decay: float = 0.0,
     ) -> PhaseResult:
         """The loop shared by all phases: epochs of shuffled batches, lr decay, tolerance stop, divergence guard."""
         cfg = self.config
@@ -251,7 +252,9 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
             self.history.append(result)
             return result
         params = [p for p in module.parameters() if p.requires_grad]
-        optimizer = torch.optim.Adam(params, lr=lr)
+        optimizer = (
+            torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay) if weight_decay else torch.optim.Adam(params, lr=lr)
+        )
         scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=cfg.lr_decay_every, gamma=cfg.lr_decay)
         good_state = copy.deepcopy(module.state_dict())
         first_loss, last_loss, status, batches, metrics = None, float("nan"), "max_epochs", 0, {}
@@ -366,6 +369,7 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
             loss_fn,
             None,
             progress_bar,
+            weight_decay=cfg.dynamics_weight_decay,
         )
 
     def train_controller(self, n_epochs: int | None = None, progress_bar: bool = True) -> PhaseResult:
