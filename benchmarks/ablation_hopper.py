@@ -37,7 +37,7 @@ BASE: dict[str, Any] = dict(
     dynamics_epochs=60,
     generator_epochs=40,
     lr_decay_every=20,
-    max_windows_per_epoch=20480,
+    windows_per_epoch=20480,
 )
 
 #: The variants: overrides of the controller phases (``dynamics_structure`` forks the cached dynamics).

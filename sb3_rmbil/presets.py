@@ -63,8 +63,8 @@ class RMBILConfig:
         dynamics_weight_decay: Decoupled weight decay (AdamW) of ``f_theta``, a regularizer of the dynamics.
         horizon_curriculum: Epochs over which the controller phases' horizon grows linearly from 1 to ``horizon``;
             0 uses ``horizon`` from the first epoch.
-        max_windows_per_epoch: If set, each epoch samples at most this many windows (with replacement), bounding the
-            cost of an epoch on large datasets.
+        windows_per_epoch: If set, an epoch is this many windows drawn with replacement, so its cost does not depend
+            on the amount of data; None (the paper) makes an epoch one pass over all windows.
         max_grad_norm: Gradient-norm clipping of every phase, or None for none.
     """
 
@@ -103,7 +103,7 @@ class RMBILConfig:
     generator_noise: float = 0.0
     dynamics_weight_decay: float = 0.0
     horizon_curriculum: int = 0
-    max_windows_per_epoch: int | None = None
+    windows_per_epoch: int | None = None
     max_grad_norm: float | None = 10.0
 
     def __post_init__(self) -> None:
@@ -129,6 +129,8 @@ class RMBILConfig:
         for name in ("batch_size", "latent_dim", "substeps", "lr_decay_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}.")
+        if self.windows_per_epoch is not None and self.windows_per_epoch < 1:
+            raise ValueError(f"windows_per_epoch must be >= 1 or None, got {self.windows_per_epoch}.")
         for name in ("dynamics_epochs", "controller_epochs", "robust_epochs", "generator_epochs"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}.")

@@ -261,10 +261,8 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
         bar = tqdm.trange(n_epochs, desc=f"RMBIL {phase}", disable=not progress_bar, leave=False)
         epochs_done = 0
         for epoch in bar:
-            if cfg.max_windows_per_epoch is not None and cfg.max_windows_per_epoch < len(indices):
-                picks = torch.randint(
-                    len(indices), (cfg.max_windows_per_epoch,), generator=self._torch_gen, device=self.device
-                )
+            if cfg.windows_per_epoch is not None:
+                picks = torch.randint(len(indices), (cfg.windows_per_epoch,), generator=self._torch_gen, device=self.device)
             else:
                 picks = torch.randperm(len(indices), generator=self._torch_gen, device=self.device)
             if on_epoch is not None:

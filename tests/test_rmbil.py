@@ -282,3 +282,10 @@ def test_generator_noise_option_trains(demos) -> None:
     assert model.train_generator(2, progress_bar=False).status in ("max_epochs", "converged")
     with pytest.raises(ValueError, match="generator_noise"):
         RMBIL(demos, **{**FAST, "generator_noise": -1.0})
+
+
+def test_windows_per_epoch_fixes_the_cost_of_an_epoch(demos) -> None:
+    model = RMBIL(demos, **{**FAST, "windows_per_epoch": 3 * 256, "batch_size": 256})
+    assert model.train_dynamics(2, progress_bar=False).batches == 6
+    with pytest.raises(ValueError, match="windows_per_epoch"):
+        RMBIL(demos, **{**FAST, "windows_per_epoch": 0})
