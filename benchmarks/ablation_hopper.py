@@ -6,7 +6,7 @@ options. Every cell records its fit time, the diagnostics of :meth:`sb3_rmbil.RM
 demonstrations, and the return over evaluation episodes (termination honoured, normalized with the shipped
 reference returns).
 
-Run ``python -m benchmarks.ablation_hopper --variants paper,ac --demos 50 --seeds 0 --episodes 10``. Finished cells
+Run ``python -m benchmarks.ablation_hopper --variants paper,ac --demos 50 --seeds 0 --episodes 50``. Finished cells
 are skipped; nothing already written is overwritten.
 """
 
@@ -94,8 +94,10 @@ def _dynamics(run: Path, n_demos: int, seed: int, structure: str, trajs, env) ->
     return model, seconds
 
 
-def run_cell(run: Path, variant: str, n_demos: int, seed: int, episodes: int, kind: str) -> dict[str, Any]:
-    """Fits and evaluates one cell; returns its record."""
+def run_cell(
+    run: Path, variant: str, n_demos: int, seed: int, episodes: int, kind: str, save_to: Path | None = None
+) -> dict[str, Any]:
+    """Fits and evaluates one cell (saving the fitted model to ``save_to`` when given); returns its record."""
     env = gym.make(ENV_ID)
     trajs = demos.load(ENV_ID, n_demos, kind=kind)
     held_out = demos.load(ENV_ID, 50, kind="deterministic" if kind == "stochastic" else "stochastic")[-HELD_OUT:]
@@ -116,6 +118,8 @@ def run_cell(run: Path, variant: str, n_demos: int, seed: int, episodes: int, ki
     model.train_controller()
     model.train_robust()
     ctrl_seconds = time.perf_counter() - start
+    if save_to is not None:
+        model.save(save_to)
     diag = model.diagnose(held_out, env)
     record: dict[str, Any] = {
         "variant": variant,
@@ -144,7 +148,7 @@ def main() -> None:
     parser.add_argument("--variants", default=",".join(VARIANTS))
     parser.add_argument("--demos", default="50")
     parser.add_argument("--seeds", default="0")
-    parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--kind", default="stochastic", choices=demos.KINDS)
     parser.add_argument("--run", default="benchmarks/results/ablation_hopper")
     args = parser.parse_args()
@@ -159,7 +163,7 @@ def main() -> None:
                 cell = run / "cells" / f"{variant}_{args.kind}_{n_demos}demos_seed{seed}.json"
                 if cell.exists():
                     continue
-                record = run_cell(run, variant, n_demos, seed, args.episodes, args.kind)
+                record = run_cell(run, variant, n_demos, seed, args.episodes, args.kind, save_to=run / "models" / cell.stem)
                 with open(cell, "x") as f:
                     json.dump(record, f, indent=1)
                 best = max(record["returns"].items(), key=lambda kv: kv[1]["mean"])

@@ -1,0 +1,263 @@
+"""DART (Laskey et al., "DART: Noise Injection for Robust Imitation Learning", CoRL 2017) on top of a BC fit.
+
+The supervisor (the shipped expert) is rolled out with Gaussian noise on its actions, every visited state is labelled
+with the supervisor's clean (deterministic) action, the labelled rollouts are aggregated with the demonstrations, and
+the learner is refitted. The noise covariance is set from the learner's own error on held-out supervisor data, DART's
+update for a Gaussian noise model:
+
+    Sigma = scale * E_x[(pi_learner(x) - pi_expert(x)) (pi_learner(x) - pi_expert(x))^T]
+
+(:func:`estimate_noise_covariance`; an uncentred second moment, i.e. the error covariance when the learner is unbiased).
+"Held out" means data the learner being assessed was not fitted on: the loop of :func:`run_dart` is
+
+1. split the demonstrations into a training part and a held-out part (whole trajectories when there are at least two,
+   else the last ``heldout_fraction`` of the single one);
+2. for each round ``k``: fit the learner on the data so far minus the newest batch, estimate ``Sigma_k`` on the newest
+   batch (round 0: the held-out demonstrations; round ``k > 0``: the noisy rollouts of round ``k - 1``), then roll out
+   the supervisor with noise ``N(0, Sigma_k)`` for ``episodes_per_round`` episodes, labelled with clean actions;
+3. fit the final learner on the demonstrations and every labelled rollout.
+
+So ``rounds + 1`` fits in all. Expert queries: one per state visited by the noisy supervisor (the clean action it
+computes there is both the mean it executes around and the label), plus one per held-out demonstration state.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from imitation.data import rollout, types
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.vec_env import VecEnv
+
+
+def estimate_noise_covariance(learner_actions: np.ndarray, expert_actions: np.ndarray, scale: float = 1.0) -> np.ndarray:
+    """DART's noise covariance: ``scale * mean_i (a_i - u_i)(a_i - u_i)^T`` over held-out states.
+
+    Args:
+        learner_actions: The learner's actions on held-out states, ``(N, act_dim)``.
+        expert_actions: The expert's clean actions on the same states, ``(N, act_dim)``.
+        scale: DART's optional scaling of the estimate (1: the plain estimate).
+
+    Returns:
+        The ``(act_dim, act_dim)`` covariance (symmetric, positive semi-definite).
+
+    Raises:
+        ValueError: For mismatched or empty inputs, or a negative scale.
+    """
+    a = np.asarray(learner_actions, dtype=np.float64)
+    u = np.asarray(expert_actions, dtype=np.float64)
+    if a.ndim != 2 or a.shape != u.shape or len(a) == 0:
+        raise ValueError(f"need two (N, act_dim) arrays of equal shape with N > 0, got {a.shape} and {u.shape}")
+    if scale < 0:
+        raise ValueError(f"scale must be >= 0, got {scale}")
+    err = a - u
+    cov = err.T @ err / len(err)
+    return scale * 0.5 * (cov + cov.T)
+
+
+def covariance_factor(cov: np.ndarray) -> np.ndarray:
+    """A matrix ``L`` with ``L @ L.T == cov`` for a positive semi-definite ``cov`` (eigenvalues clipped at 0)."""
+    values, vectors = np.linalg.eigh(0.5 * (cov + cov.T))
+    return vectors * np.sqrt(np.clip(values, 0.0, None))
+
+
+class NoisyExpert:
+    """A policy callable for ``imitation.data.rollout``: the expert's clean action plus ``N(0, Sigma)``, clipped.
+
+    Every call queries the expert once per observation and records ``(observation, clean action)``, so the visited
+    states can be labelled without asking the expert again.
+
+    Args:
+        expert: The supervisor (``predict(obs, deterministic=True)`` gives its clean action).
+        cov: Noise covariance ``Sigma`` on the actions.
+        action_space: Executed actions are clipped to it.
+        rng: Noise generator.
+    """
+
+    def __init__(self, expert: BasePolicy, cov: np.ndarray, action_space: spaces.Box, rng: np.random.Generator) -> None:
+        self.expert = expert
+        self.factor = covariance_factor(np.asarray(cov, dtype=np.float64))
+        self.low, self.high = action_space.low, action_space.high
+        self.rng = rng
+        self.queries = 0
+        self.observations: list[np.ndarray] = []
+        self.labels: list[np.ndarray] = []
+
+    def __call__(
+        self, observations: np.ndarray, states: Any = None, episode_starts: np.ndarray | None = None
+    ) -> tuple[np.ndarray, None]:
+        """Noisy actions for a batch of observations (imitation's ``PolicyCallable``)."""
+        del states, episode_starts
+        clean, _ = self.expert.predict(observations, deterministic=True)
+        clean = np.asarray(clean, dtype=np.float64)
+        self.queries += len(observations)
+        self.observations.append(np.array(observations, copy=True))
+        self.labels.append(clean.copy())
+        noise = self.rng.standard_normal(clean.shape) @ self.factor.T
+        return np.clip(clean + noise, self.low, self.high).astype(np.float32), None
+
+
+def expert_actions(expert: BasePolicy, observations: np.ndarray, batch: int = 4096) -> np.ndarray:
+    """The expert's clean actions on ``observations`` (``(N, obs_dim)``)."""
+    out = [expert.predict(observations[i : i + batch], deterministic=True)[0] for i in range(0, len(observations), batch)]
+    return np.concatenate(out).astype(np.float32)
+
+
+def collect_noisy(
+    expert: BasePolicy, cov: np.ndarray, venv: VecEnv, n_episodes: int, rng: np.random.Generator
+) -> tuple[list[types.Trajectory], int, int, list[float]]:
+    """Rolls out the noisy expert with ``imitation``'s rollout and labels every state with its clean action.
+
+    Args:
+        expert: The supervisor.
+        cov: Noise covariance.
+        venv: Env to roll out in (wrapped in ``RolloutInfoWrapper``).
+        n_episodes: Episodes to collect.
+        rng: Noise and rollout generator.
+
+    Returns:
+        ``(trajectories with clean-action labels, expert queries, env steps, noisy episode returns)``.
+    """
+    noisy = NoisyExpert(expert, cov, venv.action_space, rng)
+    trajs = rollout.generate_trajectories(noisy, venv, rollout.make_sample_until(min_episodes=n_episodes), rng=rng)
+    log_obs, log_labels = np.concatenate(noisy.observations), np.concatenate(noisy.labels)
+    start_of = {row.tobytes(): i for i, row in enumerate(log_obs)}  # reset states are continuous draws: unique
+    labelled = []
+    for traj in trajs:  # imitation shuffles the finished episodes: find each one's steps in the query log
+        i, T = start_of[np.asarray(traj.obs[0], dtype=log_obs.dtype).tobytes()], len(traj.acts)
+        if not np.array_equal(log_obs[i : i + T], traj.obs[:-1]):
+            raise RuntimeError("DART: could not align the rollout with the expert's query log.")
+        labelled.append(
+            types.Trajectory(
+                obs=np.asarray(traj.obs, dtype=np.float32),
+                acts=log_labels[i : i + T].astype(np.float32),
+                infos=None,
+                terminal=traj.terminal,
+            )
+        )
+    returns = [float(np.sum(t.rews)) for t in trajs]
+    return labelled, noisy.queries, int(sum(len(t.acts) for t in trajs)), returns
+
+
+def split_heldout(demos: Sequence[types.Trajectory], fraction: float) -> tuple[list[types.Trajectory], np.ndarray, np.ndarray]:
+    """Splits demonstrations into a training part and held-out states.
+
+    With two or more trajectories, the last ``max(1, round(fraction * n))`` (at most ``n - 1``) are held out whole;
+    with one, its last ``fraction`` of the steps.
+
+    Returns:
+        ``(training trajectories, held-out observations, held-out recorded actions)``.
+
+    Raises:
+        ValueError: For a fraction outside (0, 1) or a trajectory too short to split.
+    """
+    if not 0 < fraction < 1:
+        raise ValueError(f"heldout_fraction must be in (0, 1), got {fraction}")
+    demos = list(demos)
+    if len(demos) >= 2:
+        n_held = min(max(1, round(fraction * len(demos))), len(demos) - 1)
+        train, held = demos[:-n_held], demos[-n_held:]
+        obs = np.concatenate([np.asarray(t.obs[:-1], dtype=np.float32) for t in held])
+        acts = np.concatenate([np.asarray(t.acts, dtype=np.float32) for t in held])
+        return train, obs, acts
+    (traj,) = demos
+    T = len(traj.acts)
+    if T < 2:
+        raise ValueError("DART: a single demonstration needs at least 2 steps to hold some out.")
+    k = min(max(1, int(round(T * (1 - fraction)))), T - 1)
+    train = [types.Trajectory(obs=traj.obs[: k + 1], acts=traj.acts[:k], infos=None, terminal=False)]
+    return train, np.asarray(traj.obs[k:T], dtype=np.float32), np.asarray(traj.acts[k:], dtype=np.float32)
+
+
+@dataclass
+class DARTResult:
+    """What :func:`run_dart` produced.
+
+    Attributes:
+        policy: The final learner.
+        env_steps: Environment steps of the noisy rollouts.
+        expert_queries: Expert actions requested (rollouts and held-out labels).
+        n_transitions: Transitions the final learner was fitted on.
+        rounds: Per round: the noise covariance, its per-dimension std, the learner's held-out action MSE, and the
+            rollouts' episodes, steps and returns.
+    """
+
+    policy: BasePolicy
+    env_steps: int = 0
+    expert_queries: int = 0
+    n_transitions: int = 0
+    rounds: list[dict[str, Any]] = field(default_factory=list)
+
+
+def run_dart(
+    demos: Sequence[types.Trajectory],
+    expert: BasePolicy,
+    fit_policy: Callable[[Sequence[types.Trajectory], int], BasePolicy],
+    make_venv: Callable[[int], VecEnv],
+    *,
+    rounds: int = 2,
+    episodes_per_round: int = 1,
+    noise_scale: float = 1.0,
+    heldout_fraction: float = 0.2,
+    rng: np.random.Generator | None = None,
+) -> DARTResult:
+    """Runs DART (see the module docstring for the loop).
+
+    Args:
+        demos: Expert demonstrations.
+        expert: The supervisor, queried for clean actions.
+        fit_policy: ``fit_policy(trajectories, round_index)`` returns a freshly fitted learner.
+        make_venv: ``make_venv(seed)`` returns a 1-env ``VecEnv`` (with ``RolloutInfoWrapper``) for the rollouts.
+        rounds: Noise-injection rounds (0: plain BC on the demonstrations).
+        episodes_per_round: Noisy episodes per round.
+        noise_scale: Scale of the covariance estimate.
+        heldout_fraction: Share of the demonstrations held out for the first estimate.
+        rng: Random generator (noise, env seeds).
+
+    Returns:
+        A :class:`DARTResult`.
+    """
+    rng = rng if rng is not None else np.random.default_rng()
+    demos = list(demos)
+    if rounds < 0 or episodes_per_round < 1:
+        raise ValueError(f"need rounds >= 0 and episodes_per_round >= 1, got {rounds} and {episodes_per_round}")
+    if rounds == 0:
+        return DARTResult(fit_policy(demos, 0), n_transitions=int(sum(len(t.acts) for t in demos)))
+    data, held_obs, _ = split_heldout(demos, heldout_fraction)
+    held_labels = expert_actions(expert, held_obs)
+    result = DARTResult(policy=None, expert_queries=len(held_obs))  # type: ignore[arg-type]
+    newest: list[types.Trajectory] = []
+    for k in range(rounds):
+        policy = fit_policy(data, k)
+        learner = np.asarray(policy.predict(held_obs, deterministic=True)[0], dtype=np.float64)
+        cov = estimate_noise_covariance(learner, held_labels, noise_scale)
+        heldout_mse = float(np.mean((learner - held_labels) ** 2))
+        data = list(demos) if k == 0 else data + newest  # the held-out batch joins the training data
+        venv = make_venv(int(rng.integers(2**31 - 1)))
+        try:
+            newest, queries, steps, returns = collect_noisy(expert, cov, venv, episodes_per_round, rng)
+        finally:
+            venv.close()
+        result.expert_queries += queries
+        result.env_steps += steps
+        held_obs = np.concatenate([t.obs[:-1] for t in newest])
+        held_labels = np.concatenate([t.acts for t in newest])
+        result.rounds.append(
+            dict(
+                round=k,
+                covariance=cov.tolist(),
+                noise_std=np.sqrt(np.diag(cov)).tolist(),
+                heldout_action_mse=heldout_mse,
+                episodes=len(newest),
+                steps=steps,
+                noisy_returns=returns,
+            )
+        )
+    data = data + newest
+    result.policy = fit_policy(data, rounds)
+    result.n_transitions = int(sum(len(t.acts) for t in data))
+    return result

@@ -1,0 +1,150 @@
+"""PNG plots of the harness's experiments (matplotlib, Agg backend; no display needed)."""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+_REFERENCE_VARIANTS = ("expert", "random")
+_MULTIPLIERS = {"": 1.0, "k": 1e3, "M": 1e6}
+
+
+def variant_sort_key(variant: str) -> tuple[bool, str, float, str]:
+    """Sorts variants by method, then numerically by their bracket (``rmbil[K=0.1]`` < ``rmbil[K=1]`` <
+    ``rmbil[K=10]``, ``gail[64k]`` < ``gail[1M]``), with the expert and random references last."""
+    method, _, rest = variant.partition("[")
+    match = re.search(r"([0-9.]+(?:e-?[0-9]+)?)([kM]?)", rest)
+    number = float(match.group(1)) * _MULTIPLIERS[match.group(2)] if match else -1.0
+    return variant in _REFERENCE_VARIANTS, method, number, rest
+
+
+def _save(fig: Any, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp.png")
+    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def plot_demos(rows: Sequence[dict[str, Any]], path: Path) -> None:
+    """Normalized return against the number of demonstrations, one panel per env (paper Fig. 3).
+
+    Markers are the mean over every episode and seed, error bars the std.
+    """
+    envs = sorted({r["env_id"] for r in rows})
+    fig, axes = plt.subplots(1, len(envs), figsize=(5.5 * len(envs), 4.2), squeeze=False)
+    for ax, env_id in zip(axes[0], envs, strict=True):
+        env_rows = [r for r in rows if r["env_id"] == env_id]
+        for variant in sorted({r["variant"] for r in env_rows}, key=variant_sort_key):
+            pts = sorted((r for r in env_rows if r["variant"] == variant), key=lambda r: r["n_demos"])
+            x = [r["n_demos"] for r in pts]
+            ax.errorbar(
+                x, [r["norm_mean"] for r in pts], yerr=[r["norm_std"] for r in pts], marker="o", capsize=3, label=variant
+            )
+        ns = sorted({r["n_demos"] for r in env_rows})
+        ax.set_xscale("log")
+        ax.set_xticks(ns, [str(n) for n in ns])
+        ax.minorticks_off()
+        ax.axhline(1.0, color="k", lw=0.8, ls=":")
+        ax.axhline(0.0, color="grey", lw=0.8, ls=":")
+        ax.set_title(env_id)
+        ax.set_xlabel("number of demonstrations")
+        ax.set_ylabel("normalized return (expert 1, random 0)")
+        ax.legend(fontsize=8)
+    _save(fig, path)
+
+
+def plot_robustness(rows: Sequence[dict[str, Any]], path: Path) -> None:
+    """Per env and terrain: mean (marker), std (solid bar) and min-max (dashed bar) of the normalized return (Fig. 4)."""
+    panels = sorted({(r["env_id"], r["terrain"]) for r in rows}, key=lambda p: (p[0], p[1] != p[0], p[1]))
+    envs = sorted({p[0] for p in panels})
+    n_cols = max(sum(1 for p in panels if p[0] == e) for e in envs)
+    fig, axes = plt.subplots(len(envs), n_cols, figsize=(4.6 * n_cols, 4.8 * len(envs)), squeeze=False)
+    for ax in axes.flat:
+        ax.set_visible(False)
+    for i, env_id in enumerate(envs):
+        for j, (_, terrain) in enumerate(p for p in panels if p[0] == env_id):
+            ax = axes[i][j]
+            ax.set_visible(True)
+            pts = [r for r in rows if r["env_id"] == env_id and r["terrain"] == terrain]
+            pts.sort(key=lambda r: variant_sort_key(r["variant"]))
+            for k, r in enumerate(pts):
+                color = "grey" if r["variant"] in _REFERENCE_VARIANTS else f"C{k % 10}"
+                ax.vlines(k, r["norm_min"], r["norm_max"], colors=color, linestyles="dashed", lw=1)
+                ax.errorbar(k, r["norm_mean"], yerr=r["norm_std"], fmt="o", color=color, capsize=4, lw=2)
+            ax.set_xticks(range(len(pts)), [r["variant"] for r in pts], rotation=60, ha="right", fontsize=8)
+            ax.axhline(1.0, color="k", lw=0.8, ls=":")
+            ax.axhline(0.0, color="grey", lw=0.8, ls=":")
+            ax.set_title(terrain.replace("sb3_rmbil/", "") + (" (flat)" if terrain == env_id else ""), fontsize=10)
+            if j == 0:
+                ax.set_ylabel(f"{env_id}: normalized return\n(shipped 'ignored' reference)")
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def plot_dynamics(cells: Sequence[dict[str, Any]], path: Path) -> None:
+    """``L_eval(s)`` against the prediction step, Neural ODE vs one-step MLP, one panel per env (appendix D, Fig. 9).
+
+    Lines are the mean over held-out demonstrations and seeds (largest number of training demonstrations of each env),
+    bands the min-max range.
+    """
+    envs = sorted({c["env_id"] for c in cells})
+    fig, axes = plt.subplots(1, len(envs), figsize=(5.5 * len(envs), 4.2), squeeze=False)
+    for ax, env_id in zip(axes[0], envs, strict=True):
+        group = [c for c in cells if c["env_id"] == env_id]
+        n = max(c["n_demos"] for c in group)
+        group = [c for c in group if c["n_demos"] == n]
+        for color, model in (("C1", "node"), ("C0", "mlp")):
+            curves = np.concatenate([np.asarray(c["l_eval"][model], dtype=np.float64) for c in group])
+            curves = np.where(np.isfinite(curves), curves, np.nan)
+            steps = np.arange(curves.shape[1])
+            label = "Neural ODE (RMBIL f_theta)" if model == "node" else "one-step MLP"
+            ax.plot(steps, np.nanmean(curves, axis=0), color=color, label=label)
+            ax.fill_between(steps, np.nanmin(curves, axis=0), np.nanmax(curves, axis=0), color=color, alpha=0.2)
+        ax.set_yscale("symlog", linthresh=1e-3)
+        ax.set_title(f"{env_id} ({n} training demos)")
+        ax.set_xlabel("prediction step s")
+        ax.set_ylabel("L_eval(s) (normalized units)")
+        ax.legend(fontsize=8)
+    _save(fig, path)
+
+
+def plot_dimensions(arrays: dict[str, np.ndarray], cell: dict[str, Any], path: Path, dt: float) -> None:
+    """Per state dimension: demonstrated vs predicted open-loop trajectory of one held-out demonstration (D.3).
+
+    Args:
+        arrays: ``true``, ``node`` and ``mlp``, each ``(steps + 1, obs_dim)`` in raw units.
+        cell: The dynamics cell (for the title).
+        path: Output PNG.
+        dt: Sample period (x axis in seconds).
+    """
+    true = arrays["true"]
+    dims = true.shape[1]
+    n_cols = 4
+    n_rows = math.ceil(dims / n_cols)
+    fig, axes = plt.subplots(n_rows, n_cols, figsize=(3.6 * n_cols, 2.4 * n_rows), squeeze=False)
+    t = np.arange(len(true)) * dt
+    for d, ax in enumerate(axes.flat):
+        if d >= dims:
+            ax.set_visible(False)
+            continue
+        ax.plot(t, true[:, d], color="k", lw=1.5, label="demonstration")
+        ax.plot(t, arrays["node"][:, d], color="C1", lw=1, label="Neural ODE")
+        ax.plot(t, arrays["mlp"][:, d], color="C0", lw=1, ls="--", label="one-step MLP")
+        lo, hi = float(np.min(true[:, d])), float(np.max(true[:, d]))
+        pad = max(hi - lo, 1e-3)
+        ax.set_ylim(lo - pad, hi + pad)  # a diverging prediction leaves the frame instead of flattening the truth
+        ax.set_title(f"obs[{d}]", fontsize=9)
+        if d == 0:
+            ax.legend(fontsize=7)
+    fig.suptitle(f"{cell['env_id']}: held-out demo {cell['heldout_indices'][0]}, open loop, seed {cell['seed']}")
+    _save(fig, path)

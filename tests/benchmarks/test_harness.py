@@ -1,0 +1,218 @@
+"""The benchmark harness: method registry, resumable write-once cells, output files, DART's noise estimate."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from benchmarks import dart, experiments
+from benchmarks import methods as M
+
+#: A BC fit of a few batches on one truncated demonstration: seconds.
+TINY_BC = {"bc": dict(n_batches=5, log_interval=1)}
+
+
+def _config(run_dir: Path, **kwargs) -> experiments.HarnessConfig:
+    base = dict(method_settings=TINY_BC, eval_episodes=1, max_demo_steps=50, eval_envs=1, progress=False)
+    return experiments.HarnessConfig(run_dir=run_dir, **{**base, **kwargs})
+
+
+# ---------------------------------------------------------------------------------------------------------- registry
+def test_registry_has_every_method() -> None:
+    assert set(M.METHODS) == {"rmbil", "mbil", "bc", "dart", "gail"}
+    for name, cls in M.METHODS.items():
+        assert cls.name == name
+        assert issubclass(cls, M.Learner)
+
+
+def test_unknown_method_lists_valid_names() -> None:
+    with pytest.raises(ValueError, match="Unknown method 'sac'") as err:
+        M.make_learner("sac")
+    for name in M.METHODS:
+        assert name in str(err.value)
+    with pytest.raises(ValueError, match="valid methods"):
+        M.parse_methods("bc,nope")
+    with pytest.raises(ValueError, match="No method"):
+        M.parse_methods(" , ")
+    assert M.parse_methods("bc, rmbil,bc") == ["bc", "rmbil"]
+
+
+def test_unknown_setting_lists_valid_settings() -> None:
+    with pytest.raises(TypeError, match="n_batches"):
+        M.make_learner("bc", n_batchez=3)
+
+
+def test_unknown_experiment_is_rejected(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="valid"):
+        experiments.run_experiments(_config(tmp_path / "r"), ["fig5"], ["Hopper-v4"], ["bc"], [1], [0], [1])
+
+
+def test_env_without_demonstrations_is_rejected(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="shipped"):
+        experiments.run_experiments(_config(tmp_path / "r"), ["demos"], ["NoSuchEnv-v0"], ["bc"], [1], [0], [1])
+
+
+# ---------------------------------------------------------------------------------------------------------- storage
+def test_write_once_never_overwrites(tmp_path: Path) -> None:
+    path = tmp_path / "a" / "cell.json"
+    experiments.write_json_once(path, {"x": 1})
+    with pytest.raises(FileExistsError):
+        experiments.write_json_once(path, {"x": 2})
+    assert json.loads(path.read_text()) == {"x": 1}
+    assert [p.name for p in path.parent.iterdir()] == ["cell.json"]  # no temporary file left behind
+
+
+def test_demo_indices_are_nested_and_complete() -> None:
+    small, large = experiments.demo_indices(5, 3, 50), experiments.demo_indices(10, 3, 50)
+    assert set(small) <= set(large)
+    assert experiments.demo_indices(50, 3, 50) == list(range(50))
+    with pytest.raises(ValueError):
+        experiments.demo_indices(51, 0, 50)
+
+
+# ---------------------------------------------------------------------------------------------------------- a run
+@pytest.fixture(scope="module")
+def bc_run(tmp_path_factory: pytest.TempPathFactory) -> experiments.HarnessConfig:
+    """One cheap cell of the demos sweep: BC, 5 batches, one 50-step demonstration, one evaluation episode."""
+    config = _config(tmp_path_factory.mktemp("bench") / "run")
+    experiments.run_experiments(config, ["demos"], ["Hopper-v4"], ["bc"], [1], [0], [1])
+    return config
+
+
+def test_minimal_run_writes_every_output(bc_run: experiments.HarnessConfig) -> None:
+    run = bc_run.run_dir
+    fit = run / "fits" / "Hopper-v4" / "bc" / "n1_s0"
+    for path in (
+        run / "run.json",
+        run / "methods" / "bc.json",
+        fit / "fit.json",
+        fit / "policy.pt",
+        run / "demos" / "cells" / "Hopper-v4" / "bc" / "n1_s0.json",
+        run / "demos" / "returns.csv",
+        run / "demos" / "table.md",
+        run / "demos" / "plot.png",
+    ):
+        assert path.is_file() and path.stat().st_size > 0, path
+    info = json.loads((fit / "fit.json").read_text())
+    assert info["n_transitions"] == 50 and info["env_steps"] == 0 and info["expert_queries"] == 0
+    assert info["fit_seconds"] > 0 and info["predict_us"] > 0
+    cell = json.loads((run / "demos" / "cells" / "Hopper-v4" / "bc" / "n1_s0.json").read_text())
+    assert len(cell["variants"]["bc"]["returns"]) == 1
+    table = (run / "demos" / "table.md").read_text()
+    assert "| Hopper-v4 | bc | 1 |" in table and "predict (us)" in table
+    header = (run / "demos" / "returns.csv").read_text().splitlines()[0]
+    assert header.split(",")[-3:] == ["return", "length", "normalized"]
+
+
+def test_resume_skips_finished_cells_and_never_rewrites(
+    bc_run: experiments.HarnessConfig, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    cell = bc_run.run_dir / "demos" / "cells" / "Hopper-v4" / "bc" / "n1_s0.json"
+    fit = bc_run.run_dir / "fits" / "Hopper-v4" / "bc" / "n1_s0" / "fit.json"
+    before = {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in (cell, fit)}
+
+    def no_fit(*args, **kwargs):
+        raise AssertionError("a finished cell was fitted again")
+
+    monkeypatch.setattr(M.BCLearner, "fit", no_fit)
+    experiments.run_experiments(bc_run, ["demos"], ["Hopper-v4"], ["bc"], [1], [0], [1])
+    for path, (data, mtime) in before.items():
+        assert path.read_bytes() == data and path.stat().st_mtime_ns == mtime
+
+
+def test_resume_adds_only_missing_cells(bc_run: experiments.HarnessConfig, monkeypatch: pytest.MonkeyPatch) -> None:
+    fitted = []
+    real_fit = M.BCLearner.fit
+
+    def counting_fit(self, demos, env_id, seed, **kwargs):
+        fitted.append(seed)
+        return real_fit(self, demos, env_id, seed, **kwargs)
+
+    monkeypatch.setattr(M.BCLearner, "fit", counting_fit)
+    experiments.run_experiments(bc_run, ["demos"], ["Hopper-v4"], ["bc"], [1], [0, 1], [1])
+    assert fitted == [1]
+    csv = (bc_run.run_dir / "demos" / "returns.csv").read_text().splitlines()
+    assert len(csv) == 1 + 2  # header + one episode of each seed
+
+
+def test_resume_refuses_other_settings(bc_run: experiments.HarnessConfig) -> None:
+    other = _config(bc_run.run_dir, method_settings={"bc": dict(n_batches=6, log_interval=1)})
+    with pytest.raises(experiments.RunSettingsError, match="method 'bc'"):
+        experiments.run_experiments(other, ["demos"], ["Hopper-v4"], ["bc"], [1], [0], [1])
+    other = _config(bc_run.run_dir, eval_episodes=3)
+    with pytest.raises(experiments.RunSettingsError, match="eval_episodes"):
+        experiments.run_experiments(other, ["demos"], ["Hopper-v4"], ["bc"], [1], [0], [1])
+
+
+def test_saved_policy_reloads_identically(bc_run: experiments.HarnessConfig) -> None:
+    learner, info = experiments.ensure_fit(bc_run, "Hopper-v4", "bc", 1, 0)
+    fresh = M.BCLearner.load(experiments.fit_dir(bc_run, "Hopper-v4", "bc", 1, 0), "Hopper-v4", info["settings"])
+    obs = np.linspace(-1, 1, 11, dtype=np.float32)
+    np.testing.assert_array_equal(learner.policy.predict(obs)[0], fresh.policy.predict(obs)[0])
+
+
+# ---------------------------------------------------------------------------------------------------------- DART
+def test_dart_noise_is_the_covariance_of_the_learner_error() -> None:
+    rng = np.random.default_rng(0)
+    true_cov = np.array([[0.04, 0.01, 0.0], [0.01, 0.09, -0.02], [0.0, -0.02, 0.01]])
+    expert = rng.uniform(-1, 1, size=(200_000, 3))
+    learner = expert + rng.multivariate_normal(np.zeros(3), true_cov, size=len(expert))
+    cov = dart.estimate_noise_covariance(learner, expert)
+    np.testing.assert_allclose(cov, true_cov, atol=2e-3)
+    np.testing.assert_allclose(dart.estimate_noise_covariance(learner, expert, scale=2.0), 2 * cov)
+    np.testing.assert_array_equal(cov, cov.T)
+    factor = dart.covariance_factor(cov)
+    np.testing.assert_allclose(factor @ factor.T, cov, atol=1e-12)
+
+
+def test_dart_noise_of_a_perfect_learner_is_zero() -> None:
+    actions = np.random.default_rng(1).normal(size=(100, 2))
+    np.testing.assert_array_equal(dart.estimate_noise_covariance(actions, actions), np.zeros((2, 2)))
+    with pytest.raises(ValueError):
+        dart.estimate_noise_covariance(actions, actions[:, :1])
+
+
+def test_dart_heldout_split() -> None:
+    from imitation.data import types
+
+    traj = types.Trajectory(obs=np.arange(11.0)[:, None], acts=np.arange(10.0)[:, None], infos=None, terminal=True)
+    train, obs, acts = dart.split_heldout([traj], 0.2)
+    assert len(train[0].acts) == 8 and obs[:, 0].tolist() == [8.0, 9.0] and acts[:, 0].tolist() == [8.0, 9.0]
+    train, obs, _ = dart.split_heldout([traj] * 5, 0.2)
+    assert len(train) == 4 and len(obs) == 10
+
+
+def test_dart_rollouts_are_labelled_with_clean_expert_actions() -> None:
+    import gymnasium as gym
+    from imitation.data.wrappers import RolloutInfoWrapper
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from sb3_rmbil import experts
+
+    expert = experts.load("Hopper-v4")
+    venv = DummyVecEnv([lambda: RolloutInfoWrapper(gym.make("Hopper-v4", max_episode_steps=30))])
+    venv.seed(0)
+    cov = np.eye(3) * 0.01
+    trajs, queries, steps, _ = dart.collect_noisy(expert, cov, venv, 2, np.random.default_rng(0))
+    assert len(trajs) == 2 and steps == sum(len(t.acts) for t in trajs) and queries >= steps
+    for t in trajs:
+        np.testing.assert_allclose(t.acts, dart.expert_actions(expert, t.obs[:-1]), atol=1e-5)
+
+
+# ---------------------------------------------------------------------------------------------------------- quick tier
+@pytest.mark.expensive
+def test_quick_tier_produces_every_output(tmp_path: Path) -> None:
+    from benchmarks import run
+
+    out = run.main(["--quick", "--out-root", str(tmp_path), "--name", "q", "--no-progress"])
+    assert set(out) == {"demos", "robustness", "dynamics"}
+    for paths in out.values():
+        assert {"csv", "table", "plot"} <= set(paths)
+        for path in paths.values():
+            assert path.is_file() and path.stat().st_size > 0
+    demos_table = out["demos"]["table"].read_text()
+    for variant in ("bc", "dart", "gail", "mbil", "rmbil[K=0.1]", "rmbil[K=1]", "rmbil[K=10]"):
+        assert f"| {variant} |" in demos_table
