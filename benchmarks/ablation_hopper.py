@@ -94,10 +94,47 @@ def _dynamics(run: Path, n_demos: int, seed: int, structure: str, trajs, env) ->
     return model, seconds
 
 
+def _returns_record(returns: list[float]) -> dict[str, Any]:
+    return {
+        "raw": returns,
+        "mean": float(np.mean(returns)),
+        "normalized": float(np.mean(demos.normalize_return(ENV_ID, np.array(returns)))),
+    }
+
+
+def run_bc_cell(n_demos: int, seed: int, episodes: int, kind: str, save_to: Path | None) -> dict[str, Any]:
+    """The BC baseline of the harness (imitation's BC, 4 x 320 ELU) on the same demonstrations."""
+    from benchmarks.methods import BC_DEFAULTS, save_policy_state, train_bc
+
+    env = gym.make(ENV_ID)
+    start = time.perf_counter()
+    policy = train_bc(
+        demos.load(ENV_ID, n_demos, kind=kind), env.observation_space, env.action_space, seed, BC_DEFAULTS, progress_bar=False
+    )
+    seconds = time.perf_counter() - start
+    if save_to is not None:
+        save_to.parent.mkdir(parents=True, exist_ok=True)
+        save_policy_state(policy, save_to.with_suffix(".pt"))
+    venv = DummyVecEnv([lambda: gym.make(ENV_ID)])
+    venv.seed(10_000 + seed)
+    returns, _ = evaluate_policy(policy, venv, n_eval_episodes=episodes, return_episode_rewards=True, warn=False)
+    return {
+        "variant": "bc",
+        "n_demos": n_demos,
+        "seed": seed,
+        "kind": kind,
+        "overrides": dict(BC_DEFAULTS),
+        "fit_seconds": seconds,
+        "returns": {"-": _returns_record([float(r) for r in returns])},
+    }
+
+
 def run_cell(
     run: Path, variant: str, n_demos: int, seed: int, episodes: int, kind: str, save_to: Path | None = None
 ) -> dict[str, Any]:
     """Fits and evaluates one cell (saving the fitted model to ``save_to`` when given); returns its record."""
+    if variant == "bc":
+        return run_bc_cell(n_demos, seed, episodes, kind, save_to)
     env = gym.make(ENV_ID)
     trajs = demos.load(ENV_ID, n_demos, kind=kind)
     held_out = demos.load(ENV_ID, 50, kind="deterministic" if kind == "stochastic" else "stochastic")[-HELD_OUT:]
@@ -134,18 +171,13 @@ def run_cell(
         "returns": {},
     }
     for gain in (model.config.gain, 1.0, 10.0):
-        returns = _evaluate(model, episodes, 10_000 + seed, gain)
-        record["returns"][str(gain)] = {
-            "raw": returns,
-            "mean": float(np.mean(returns)),
-            "normalized": float(np.mean(demos.normalize_return(ENV_ID, np.array(returns)))),
-        }
+        record["returns"][str(gain)] = _returns_record(_evaluate(model, episodes, 10_000 + seed, gain))
     return record
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--variants", default=",".join(VARIANTS))
+    parser.add_argument("--variants", default=",".join(VARIANTS), help=f"bc or any of {sorted(VARIANTS)}")
     parser.add_argument("--demos", default="50")
     parser.add_argument("--seeds", default="0")
     parser.add_argument("--episodes", type=int, default=50)
@@ -158,7 +190,7 @@ def main() -> None:
     for n_demos in [int(n) for n in args.demos.split(",")]:
         for seed in [int(s) for s in args.seeds.split(",")]:
             for variant in args.variants.split(","):
-                if variant not in VARIANTS:
+                if variant not in VARIANTS and variant != "bc":
                     raise SystemExit(f"Unknown variant {variant!r}; valid: {sorted(VARIANTS)}")
                 cell = run / "cells" / f"{variant}_{args.kind}_{n_demos}demos_seed{seed}.json"
                 if cell.exists():
@@ -170,8 +202,7 @@ def main() -> None:
                 print(
                     f"{variant:18} {n_demos:3d} demos seed {seed}: fit {record['fit_seconds']:.0f} s, "
                     + ", ".join(f"K_n={g}: {r['mean']:.0f} ({r['normalized']:.2f})" for g, r in record["returns"].items())
-                    + f" | implied action mse {record['diagnostics']['implied_action_mse']:.4f}, "
-                    f"sensitivity R2 {record['diagnostics']['input_sensitivity_r2']:.2f}, best K_n {best[0]}",
+                    + f" | best K_n {best[0]}",
                     flush=True,
                 )
 

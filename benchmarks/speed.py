@@ -127,6 +127,8 @@ def time_phases(preset: str, repeats: int) -> dict[str, dict[str, float]]:
         evals = counter.calls / (repeats + 1)
         transitions = cfg.batch_size * (1 if phase == "generator" else cfg.horizon)
         dyn_factor = {"dynamics": 3, "controller": 2, "robust": 2, "generator": 0}[phase]
+        if phase in ("controller", "robust") and cfg.action_consistency > 0:
+            per_transition_flops = 2 * f_ctrl  # the action-consistency term runs the controller on the expert's states too
         flops = dyn_factor * evals * cfg.batch_size * f_dyn + 3 * transitions * (per_transition_flops or 0)
         results[phase] = {
             "seconds_per_iteration": seconds,

@@ -20,7 +20,8 @@ from sb3_rmbil.noise_injection import NOISE_MODES, NOISE_TARGETS
 class RMBILConfig:
     """Every hyperparameter of RMBIL, with its default.
 
-    Epochs are passes over all training windows of the demonstrations. Each phase stops at its epoch cap or as soon
+    An epoch is one pass over all training windows of the demonstrations, or ``windows_per_epoch`` windows when that
+    is set. Each phase stops at its epoch cap or as soon
     as its epoch-mean loss is below its tolerance (Algorithm 1's ``epsilon`` and ``epsilon_r``), whichever comes first.
 
     Attributes:
@@ -172,20 +173,23 @@ PRESETS: dict[str, dict[str, Any]] = {
         noise_mode="every_step",
         gain=0.1,
     ),
-    # Sized for 2 CPU cores; see the README ("Presets") for the measurements behind it.
+    # Sized for 2 CPU cores by measurement on Hopper-v4 (README, "Making RMBIL imitate on Hopper"): a 256-wide RK4
+    # model, epochs of a fixed 20480 windows, and the auxiliary action-consistency term (beyond the paper).
     "default": dict(
         dynamics_hidden=(256, 256),
         solver="rk4",
         horizon=10,
         batch_size=512,
         dynamics_lr=1e-3,
+        windows_per_epoch=20480,
         dynamics_epochs=60,
-        controller_epochs=30,
-        robust_epochs=20,
-        generator_epochs=60,
+        controller_epochs=25,
+        robust_epochs=15,
+        generator_epochs=40,
         lr_decay_every=20,
+        action_consistency=1.0,
         sigma_x=0.05,
-        noise_mode="initial",
+        noise_mode="every_step",
         gain=0.1,
     ),
     # Seconds-long fits for tests and smoke runs.

@@ -47,6 +47,8 @@ TOY = dict(
     generator_epochs=20,
     sigma_x=0.0,
     gain=1.0,
+    action_consistency=0.0,  # the paper's losses only: these tests check its propositions
+    windows_per_epoch=None,
 )
 
 
