@@ -1,0 +1,179 @@
+"""Shipped expert demonstrations (50 episodes x 1000 steps per env) and reference returns.
+
+Files under ``sb3_rmbil/data/demos/``:
+
+* ``<env_id>_stochastic.npz``: actions sampled from the expert's Gaussian (as in the original GAIL experiments), the
+  recorded action being the executed one (clipped to the action space);
+* ``<env_id>_deterministic.npz``: the expert's mean action;
+* ``<env_id>_reference.json``: expert / uniform-random returns (termination honoured and ignored), the demos' own
+  returns, the seeds used and rejected, and how the expert was trained.
+
+Each ``.npz`` (written with ``np.savez_compressed``, read with ``allow_pickle=False``) holds ``obs``
+``(n, 1001, obs_dim)``, ``acts`` ``(n, 1000, act_dim)``, ``rews`` ``(n, 1000)`` (float32) and ``seeds`` ``(n,)``
+(the ``env.reset(seed=...)`` of each episode). Only episodes that ran the full 1000 steps without terminating are kept.
+
+Why two kinds: with deterministic demonstrations the action is a function of the state, so a dynamics model learned
+from them cannot tell what an action does on its own; the stochastic ones excite the dynamics.
+
+Regenerate (bit for bit) with ``python -m benchmarks.make_demos --env Hopper-v4`` (``--check`` compares instead).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from imitation.data.types import TrajectoryWithRew
+
+DEMOS_DIR = Path(__file__).resolve().parent / "data" / "demos"
+"""Folder holding the shipped demonstrations and reference returns."""
+
+KINDS: tuple[str, ...] = ("stochastic", "deterministic")
+"""Valid demonstration kinds."""
+
+TERMINATIONS: tuple[str, ...] = ("honoured", "ignored")
+"""Valid ``termination`` arguments of :func:`normalize_return`."""
+
+_TERMINATION_KEYS = {"honoured": "terminate", "ignored": "ignore_termination"}
+
+EPISODE_LENGTH = 1000
+
+
+def demo_path(env_id: str, kind: str) -> Path:
+    """Path of the shipped ``.npz`` for ``env_id`` and ``kind`` (it may not exist)."""
+    return DEMOS_DIR / f"{env_id}_{kind}.npz"
+
+
+def reference_path(env_id: str) -> Path:
+    """Path of the shipped reference-returns JSON for ``env_id`` (it may not exist)."""
+    return DEMOS_DIR / f"{env_id}_reference.json"
+
+
+def _scan_registry() -> dict[str, dict[str, Path]]:
+    if not DEMOS_DIR.is_dir():
+        return {}
+    out: dict[str, dict[str, Path]] = {}
+    for ref in sorted(DEMOS_DIR.glob("*_reference.json")):
+        env_id = ref.name[: -len("_reference.json")]
+        files = {kind: demo_path(env_id, kind) for kind in KINDS}
+        if all(p.is_file() for p in files.values()):
+            out[env_id] = files
+    return out
+
+
+DEMOS: dict[str, dict[str, Path]] = _scan_registry()
+"""Registry of shipped demonstrations: env id -> kind -> ``.npz`` path (only envs with every kind and the JSON)."""
+
+
+def shipped_envs() -> list[str]:
+    """Env ids with shipped demonstrations (both kinds and reference returns).
+
+    Returns:
+        Sorted list of env ids.
+    """
+    return sorted(DEMOS)
+
+
+def _check_env(env_id: str) -> None:
+    if env_id not in DEMOS:
+        raise ValueError(f"No shipped demonstrations for {env_id!r}; shipped envs: {shipped_envs()}")
+
+
+def load_arrays(env_id: str, kind: str = "stochastic") -> dict[str, np.ndarray]:
+    """Raw arrays of the shipped demonstrations.
+
+    Args:
+        env_id: Gymnasium id, e.g. ``"Hopper-v4"``.
+        kind: ``"stochastic"`` or ``"deterministic"``.
+
+    Returns:
+        ``{"obs", "acts", "rews", "seeds"}`` arrays (see the module docstring).
+
+    Raises:
+        ValueError: Unknown env or kind.
+    """
+    _check_env(env_id)
+    if kind not in KINDS:
+        raise ValueError(f"Unknown demonstration kind {kind!r}; valid kinds: {list(KINDS)}")
+    with np.load(DEMOS[env_id][kind], allow_pickle=False) as data:
+        return {k: data[k] for k in data.files}
+
+
+def load(env_id: str, n_episodes: int | None = 10, kind: str = "stochastic") -> list[TrajectoryWithRew]:
+    """Load shipped expert demonstrations as imitation trajectories.
+
+    Each trajectory has ``obs`` float32 ``(1001, obs_dim)`` (final observation included), ``acts`` float32
+    ``(1000, act_dim)``, ``rews`` float32 ``(1000,)``, ``infos=None`` and ``terminal=True``: the episodes end at the
+    1000-step time limit, which imitation's own rollout collector also records as ``terminal=True``.
+
+    Args:
+        env_id: Gymnasium id, e.g. ``"Hopper-v4"``.
+        n_episodes: Number of episodes (the first ones); ``None`` for all.
+        kind: ``"stochastic"`` (default) or ``"deterministic"``.
+
+    Returns:
+        List of :class:`imitation.data.types.TrajectoryWithRew`.
+
+    Raises:
+        ValueError: Unknown env or kind, or more episodes asked for than are shipped.
+    """
+    arrays = load_arrays(env_id, kind)
+    n_shipped = len(arrays["seeds"])
+    if n_episodes is None:
+        n_episodes = n_shipped
+    if n_episodes < 0:
+        raise ValueError(f"n_episodes must be >= 0 or None, got {n_episodes}")
+    if n_episodes > n_shipped:
+        raise ValueError(
+            f"Asked for {n_episodes} episodes but there are only {n_shipped} shipped episodes for {env_id} ({kind}); "
+            f"regenerate more with `python -m benchmarks.make_demos --env {env_id} --n-episodes {n_episodes} "
+            f"--out <dir>` and load them from <dir>"
+        )
+    return [
+        TrajectoryWithRew(obs=arrays["obs"][i], acts=arrays["acts"][i], infos=None, terminal=True, rews=arrays["rews"][i])
+        for i in range(n_episodes)
+    ]
+
+
+def reference_returns(env_id: str) -> dict[str, Any]:
+    """Reference returns and provenance for ``env_id``.
+
+    Args:
+        env_id: Gymnasium id.
+
+    Returns:
+        The parsed JSON: ``returns[policy][termination]`` with ``policy`` in ``{"expert", "random"}`` and
+        ``termination`` in ``{"terminate", "ignore_termination"}``, each ``{"mean", "std", "min", "max", ...}``;
+        ``demos[kind]`` (returns, seeds, rejected seeds); ``expert`` (training run info).
+
+    Raises:
+        ValueError: Unknown env.
+    """
+    _check_env(env_id)
+    with open(reference_path(env_id)) as f:
+        return json.load(f)
+
+
+def normalize_return(env_id: str, R: float | np.ndarray, termination: str = "honoured") -> float | np.ndarray:
+    """Normalised return ``(R - R_random) / (R_expert - R_random)`` (0: random policy, 1: expert).
+
+    Args:
+        env_id: Gymnasium id.
+        R: Return(s) to normalise.
+        termination: ``"honoured"`` (episodes end when unhealthy) or ``"ignored"``.
+
+    Returns:
+        The normalised return(s).
+
+    Raises:
+        ValueError: Unknown env or termination.
+    """
+    if termination not in _TERMINATION_KEYS:
+        raise ValueError(f"Unknown termination {termination!r}; valid: {list(TERMINATIONS)}")
+    key = _TERMINATION_KEYS[termination]
+    ref = reference_returns(env_id)["returns"]
+    r_exp, r_rand = ref["expert"][key]["mean"], ref["random"][key]["mean"]
+    out = (np.asarray(R, dtype=np.float64) - r_rand) / (r_exp - r_rand)
+    return float(out) if np.ndim(out) == 0 else out
