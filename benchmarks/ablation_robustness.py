@@ -1,0 +1,76 @@
+"""Robustness of the Hopper ablation's 50-demonstration fits on the paper's terrains (Fig. 4 protocol).
+
+Every saved model of :mod:`benchmarks.ablation_hopper` (``<run>/models/*.zip``, and BC's ``*.pt``) is evaluated on
+flat ``Hopper-v4`` and the three ``sb3_rmbil/Hopper*`` terrains for 1000 steps with termination ignored
+(``sb3_rmbil.envs.IgnoreTermination``: a fallen robot keeps the +1 healthy bonus, as in the paper's v2 envs). Returns
+are normalized with the expert's and a uniform-random policy's returns measured here under the same protocol.
+
+Run ``python -m benchmarks.ablation_robustness --runs RUN [RUN ...] --episodes 20 --out FILE.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3.common.policies import BasePolicy
+
+from benchmarks.methods import evaluate_returns, load_policy_state, make_policy
+from sb3_rmbil import RMBIL, experts
+
+ENVS = ("Hopper-v4", "sb3_rmbil/HopperUneven-v0", "sb3_rmbil/HopperSlope05-v0", "sb3_rmbil/HopperSlope10-v0")
+_CELL = re.compile(r"(?P<variant>.+)_(?P<kind>stochastic|deterministic)_(?P<n>\d+)demos_seed(?P<seed>\d+)")
+
+
+class _Uniform(BasePolicy):
+    """A uniform-random policy, for the reference return."""
+
+    def _predict(self, observation: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
+        low = torch.as_tensor(self.action_space.low)
+        high = torch.as_tensor(self.action_space.high)
+        return low + (high - low) * torch.rand(observation.shape[0], low.shape[0])
+
+
+def _load(path: Path) -> BasePolicy:
+    if path.suffix == ".zip":
+        return RMBIL.load(path, device="cpu").policy
+    env = gym.make("Hopper-v4")
+    return load_policy_state(make_policy(env.observation_space, env.action_space, "demo"), path)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--runs", nargs="+", required=True)
+    parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--n-demos", type=int, default=50)
+    parser.add_argument("--out", required=True)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    env = gym.make("Hopper-v4")
+    policies: dict[str, BasePolicy] = {
+        "expert": experts.load("Hopper-v4"),
+        "random": _Uniform(env.observation_space, env.action_space),
+    }
+    for run in args.runs:
+        for path in sorted(Path(run, "models").glob("*")):
+            match = _CELL.fullmatch(path.stem)
+            if match and int(match["n"]) == args.n_demos:
+                policies[f"{match['variant']}/seed{match['seed']}"] = _load(path)
+    results: dict[str, dict[str, list[float]]] = {}
+    for name, policy in policies.items():
+        results[name] = {}
+        for env_id in ENVS:
+            returns, _ = evaluate_returns(policy, env_id, args.episodes, 20_000, ignore_termination=True)
+            results[name][env_id] = returns
+        print(name, {e.split("/")[-1]: round(float(np.mean(r))) for e, r in results[name].items()}, flush=True)
+    with open(args.out, "x") as f:
+        json.dump({"episodes": args.episodes, "envs": ENVS, "returns": results}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
