@@ -175,6 +175,46 @@ def run_cell(
     return record
 
 
+def table(cell_files: list[Path]) -> str:
+    """Markdown table of the cells: normalized return at the training gain (mean and std over seeds x episodes)."""
+    groups: dict[tuple[str, int], list[dict[str, Any]]] = {}
+    for path in cell_files:
+        record = json.loads(path.read_text())
+        groups.setdefault((record["variant"], record["n_demos"]), []).append(record)
+    lines = [
+        "| variant | demos | seeds | normalized return (training K_n) | raw return | K_n = 1 | K_n = 10 | fit time (s) "
+        "| implied action MSE | input-sensitivity R^2 |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for (variant, n_demos), records in sorted(groups.items(), key=lambda kv: (kv[0][1], kv[0][0])):
+        first = {k: v for k, v in records[0]["returns"].items()}
+        train_key = next(iter(first))
+
+        def pooled(key: str, field: str = "raw", rs=records) -> np.ndarray:
+            values = [
+                np.asarray(r["returns"][key][field] if field == "raw" else [r["returns"][key][field]])
+                for r in rs
+                if key in r["returns"]
+            ]
+            return np.concatenate(values) if values else np.array([np.nan])
+
+        raw = pooled(train_key)
+        norm = demos.normalize_return(ENV_ID, raw)
+        other = []
+        for gain in ("1.0", "10.0"):
+            vals = pooled(gain) if variant != "bc" else np.array([np.nan])
+            other.append("-" if np.isnan(vals).all() else f"{np.mean(demos.normalize_return(ENV_ID, vals)):.2f}")
+        diag = [r.get("diagnostics", {}) for r in records]
+        iam = np.mean([d["implied_action_mse"] for d in diag]) if diag[0] else np.nan
+        r2 = np.mean([d["input_sensitivity_r2"] for d in diag]) if diag[0] else np.nan
+        lines.append(
+            f"| {variant} | {n_demos} | {len(records)} | {np.mean(norm):.3f} ± {np.std(norm):.3f} | {np.mean(raw):.0f} "
+            f"| {other[0]} | {other[1]} | {np.mean([r['fit_seconds'] for r in records]):.0f} "
+            f"| {'-' if np.isnan(iam) else f'{iam:.4f}'} | {'-' if np.isnan(r2) else f'{r2:.3f}'} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--variants", default=",".join(VARIANTS), help=f"bc or any of {sorted(VARIANTS)}")
@@ -183,7 +223,11 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--kind", default="stochastic", choices=demos.KINDS)
     parser.add_argument("--run", default="benchmarks/results/ablation_hopper")
+    parser.add_argument("--table", nargs="+", metavar="RUN", help="only print the table of these runs' cells")
     args = parser.parse_args()
+    if args.table:
+        print(table([p for run in args.table for p in sorted(Path(run, "cells").glob("*.json"))]), end="")
+        return
     torch.set_num_threads(1)
     run = Path(args.run)
     (run / "cells").mkdir(parents=True, exist_ok=True)
