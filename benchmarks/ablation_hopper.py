@@ -49,6 +49,8 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "ac": dict(action_consistency=1.0, sigma_x=0.0),
     "ac+noise": dict(action_consistency=1.0, sigma_x=0.05, noise_mode="every_step"),
     "ac+noise0.25": dict(action_consistency=1.0, sigma_x=0.25, noise_mode="every_step"),
+    "ac+noise0.01": dict(action_consistency=1.0, sigma_x=0.01, noise_mode="every_step"),
+    "ac+obsnoise": dict(action_consistency=1.0, sigma_x=0.05, noise_mode="every_step", noise_target="observation"),
     # (c) references that lead back onto the demonstrations: noise on the CVAE's condition.
     "ac+gen": dict(action_consistency=1.0, sigma_x=0.0, generator_noise=0.1),
     "ac+noise+gen": dict(action_consistency=1.0, sigma_x=0.05, noise_mode="every_step", generator_noise=0.1),

@@ -188,7 +188,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         generator_epochs=40,
         lr_decay_every=20,
         action_consistency=1.0,
-        sigma_x=0.05,
+        sigma_x=0.01,
         noise_mode="every_step",
         gain=0.1,
     ),
