@@ -43,13 +43,52 @@ def _load(path: Path) -> BasePolicy:
     return load_policy_state(make_policy(env.observation_space, env.action_space, "demo"), path)
 
 
+def table(result_files: list[str]) -> str:
+    """Markdown table: per policy and env, normalized mean ± std (expert and random measured in the same file)."""
+    rows: dict[str, dict[str, list[float]]] = {}
+    refs: dict[str, dict[str, float]] = {}
+    for path in result_files:
+        data = json.loads(Path(path).read_text())["returns"]
+        for env_id in ENVS:
+            refs.setdefault(
+                env_id, {"expert": float(np.mean(data["expert"][env_id])), "random": float(np.mean(data["random"][env_id]))}
+            )
+        for name, per_env in data.items():
+            if name in ("expert", "random"):
+                continue
+            variant = name.split("/")[0]
+            for env_id, returns in per_env.items():
+                rows.setdefault(variant, {}).setdefault(env_id, []).extend(returns)
+    short = [e.split("/")[-1] for e in ENVS]
+    lines = ["| policy | seeds | " + " | ".join(short) + " |", "|---|---|" + "---|" * len(ENVS)]
+    lines.append("| expert (raw return) | - | " + " | ".join(f"{refs[e]['expert']:.0f}" for e in ENVS) + " |")
+    lines.append("| random (raw return) | - | " + " | ".join(f"{refs[e]['random']:.0f}" for e in ENVS) + " |")
+    for variant, per_env in sorted(rows.items()):
+        n_seeds = sum(
+            1 for path in result_files for k in json.loads(Path(path).read_text())["returns"] if k.startswith(variant + "/")
+        )
+        cells = []
+        for env_id in ENVS:
+            ref = refs[env_id]
+            norm = (np.asarray(per_env[env_id]) - ref["random"]) / (ref["expert"] - ref["random"])
+            cells.append(f"{np.mean(norm):.2f} ± {np.std(norm):.2f}")
+        lines.append(f"| {variant} | {n_seeds} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--runs", nargs="+", required=True)
+    parser.add_argument("--runs", nargs="+")
+    parser.add_argument("--table", nargs="+", metavar="FILE", help="only print the table of these result files")
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--n-demos", type=int, default=50)
-    parser.add_argument("--out", required=True)
+    parser.add_argument("--out")
     args = parser.parse_args()
+    if args.table:
+        print(table(args.table), end="")
+        return
+    if not (args.runs and args.out):
+        parser.error("--runs and --out are required (or --table)")
     torch.set_num_threads(1)
     env = gym.make("Hopper-v4")
     policies: dict[str, BasePolicy] = {
