@@ -116,7 +116,7 @@ def run_bc_cell(n_demos: int, seed: int, episodes: int, kind: str, save_to: Path
     seconds = time.perf_counter() - start
     if save_to is not None:
         save_to.parent.mkdir(parents=True, exist_ok=True)
-        save_policy_state(policy, save_to.with_suffix(".pt"))
+        save_policy_state(policy, save_to.with_name(save_to.name.removesuffix(".zip") + ".pt"))
     venv = DummyVecEnv([lambda: gym.make(ENV_ID)])
     venv.seed(10_000 + seed)
     returns, _ = evaluate_policy(policy, venv, n_eval_episodes=episodes, return_episode_rewards=True, warn=False)
@@ -241,7 +241,8 @@ def main() -> None:
                 cell = run / "cells" / f"{variant}_{args.kind}_{n_demos}demos_seed{seed}.json"
                 if cell.exists():
                     continue
-                record = run_cell(run, variant, n_demos, seed, args.episodes, args.kind, save_to=run / "models" / cell.stem)
+                model_path = run / "models" / (cell.name[: -len(".json")] + ".zip")
+                record = run_cell(run, variant, n_demos, seed, args.episodes, args.kind, save_to=model_path)
                 with open(cell, "x") as f:
                     json.dump(record, f, indent=1)
                 best = max(record["returns"].items(), key=lambda kv: kv[1]["mean"])

@@ -37,10 +37,18 @@ class _Uniform(BasePolicy):
 
 
 def _load(path: Path) -> BasePolicy:
-    if path.suffix == ".zip":
-        return RMBIL.load(path, device="cpu").policy
-    env = gym.make("Hopper-v4")
-    return load_policy_state(make_policy(env.observation_space, env.action_space, "demo"), path)
+    if path.name.endswith(".pt"):  # BC's state dict; anything else is an RMBIL archive
+        env = gym.make("Hopper-v4")
+        return load_policy_state(make_policy(env.observation_space, env.action_space, "demo"), path)
+    return RMBIL.load(path, device="cpu").policy
+
+
+def _cell_name(path: Path) -> str:
+    """The cell name of a saved model (names such as ``ac+noise0.01_...`` contain dots, so no ``Path.stem``)."""
+    for suffix in (".zip", ".pt"):
+        if path.name.endswith(suffix):
+            return path.name[: -len(suffix)]
+    return path.name
 
 
 def table(result_files: list[str]) -> str:
@@ -97,7 +105,7 @@ def main() -> None:
     }
     for run in args.runs:
         for path in sorted(Path(run, "models").glob("*")):
-            match = _CELL.fullmatch(path.stem)
+            match = _CELL.fullmatch(_cell_name(path))
             if match and int(match["n"]) == args.n_demos:
                 policies[f"{match['variant']}/seed{match['seed']}"] = _load(path)
     results: dict[str, dict[str, list[float]]] = {}
