@@ -389,3 +389,11 @@ def test_bad_input_through_gym_make() -> None:
         gym.make("sb3_rmbil/HopperUneven-v0", base_env="Humanoid")
     with pytest.raises(ValueError, match=r"\(-45, 45\) degrees"):
         gym.make("sb3_rmbil/Walker2dSlope05-v0", slope_deg=90.0)
+
+
+def test_lazy_names_match_the_terrain_module() -> None:
+    # sb3_rmbil.envs lists terrain's public names itself, to stay import-light; the two lists must not drift apart.
+    import sb3_rmbil.envs as envs
+    from sb3_rmbil.envs import terrain
+
+    assert set(envs._TERRAIN_NAMES) == set(terrain.__all__)
