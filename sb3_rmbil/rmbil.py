@@ -44,7 +44,7 @@ from sb3_rmbil.dynamics import ActuatedNeuralODE
 from sb3_rmbil.generator import CVAEGenerator
 from sb3_rmbil.noise_injection import StateNoiseInjection
 from sb3_rmbil.normalization import Normalizer
-from sb3_rmbil.policies import RMBILPolicy, check_gain
+from sb3_rmbil.policies import RMBILPolicy
 from sb3_rmbil.presets import RMBILConfig, make_config
 from sb3_rmbil.save_util import box_from_json, box_to_json, load_archive, save_archive
 
@@ -600,7 +600,7 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
 
     def set_gain(self, gain: float | Sequence[float]) -> None:
         """Sets ``K_n`` of the inference policy (the training gain stays ``config.gain``)."""
-        self.policy.gain = check_gain(gain, self.observation_space.shape[0]).numpy()
+        self.policy.gain = gain  # the policy's setter validates it
 
 
 class _Freeze:
