@@ -40,7 +40,10 @@ BASE: dict[str, Any] = dict(
     windows_per_epoch=20480,
 )
 
-#: The variants: overrides of the controller phases (``dynamics_structure`` forks the cached dynamics).
+#: The default preset's controller options (the overrides below are relative to the preset).
+DEFAULT: dict[str, Any] = dict(action_consistency=1.0, sigma_x=0.01, noise_mode="every_step")
+
+#: The variants: overrides of the controller phases (the keys of ``DYNAMICS_KEYS`` fork the cached dynamics).
 VARIANTS: dict[str, dict[str, Any]] = {
     # The paper's procedure at CPU size: K_n = 0.1, tau = 10, every-step noise 0.25 (Table 3).
     "paper": dict(sigma_x=0.25, noise_mode="every_step"),
@@ -53,15 +56,24 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "ac+obsnoise": dict(action_consistency=1.0, sigma_x=0.05, noise_mode="every_step", noise_target="observation"),
     # (c) references that lead back onto the demonstrations: noise on the CVAE's condition.
     "ac+gen": dict(action_consistency=1.0, sigma_x=0.0, generator_noise=0.1),
-    "ac+noise+gen": dict(action_consistency=1.0, sigma_x=0.05, noise_mode="every_step", generator_noise=0.1),
-    # (d) K_n at training.
-    "ac+noise,K1": dict(action_consistency=1.0, sigma_x=0.05, noise_mode="every_step", gain=1.0),
-    # (b) longer horizon.
-    "ac+noise,tau25": dict(action_consistency=1.0, sigma_x=0.05, noise_mode="every_step", horizon=25),
-    # (a) structured input-affine dynamics.
-    "affine+ac+noise": dict(action_consistency=1.0, sigma_x=0.05, noise_mode="every_step", dynamics_structure="input_affine"),
+    # The options below are each one change to the default preset (ac+noise0.01).
+    # MBIL with the default preset and the robust phase's 15 epochs given to the controller phase instead, so that
+    # it trains as long as RMBIL: the fair "noise injection matters" comparison.
+    "ac+40ep": dict(action_consistency=1.0, sigma_x=0.0, controller_epochs=40),
+    # (a) structured input-affine dynamics a(x) + G(x) u.
+    "default+affine": dict(DEFAULT, dynamics_structure="input_affine"),
+    # (b) a longer controller horizon, reached through a curriculum (1 -> 25 over the first 10 epochs).
+    "default+tau25c": dict(DEFAULT, horizon=25, horizon_curriculum=10),
+    # (c) references that lead back onto the demonstrations.
+    "default+gen": dict(DEFAULT, generator_noise=0.1),
+    # (d) K_n = 1 at training.
+    "default+K1": dict(DEFAULT, gain=1.0),
+    # (e) decoupled weight decay on the dynamics.
+    "default+wd": dict(DEFAULT, dynamics_weight_decay=0.1),
 }
 CONTROLLER = dict(controller_epochs=25, robust_epochs=15)
+#: Variant keys that need their own Neural ODE (and CVAE), with the defaults they fork from.
+DYNAMICS_KEYS: dict[str, Any] = dict(dynamics_structure="mlp", dynamics_weight_decay=0.0)
 #: Variant keys that need their own CVAE (the cached one is trained with the defaults).
 GENERATOR_KEYS = ("generator_noise", "latent_dim", "kl_weight")
 
@@ -79,14 +91,18 @@ def _spaces(env: gym.Env) -> dict[str, Any]:
     return dict(observation_space=env.observation_space, action_space=env.action_space, sample_period=env.unwrapped.dt)
 
 
-def _dynamics(run: Path, n_demos: int, seed: int, structure: str, trajs, env) -> tuple[RMBIL, float]:
-    """The shared Neural ODE + CVAE of (n_demos, seed, structure): trained once, then loaded."""
-    path = run / "cache" / f"dynamics_{structure}_{n_demos}demos_seed{seed}.zip"
-    kwargs = dict(**_spaces(env), dynamics_structure=structure)
+def dynamics_tag(dyn: dict[str, Any]) -> str:
+    """Cache name of the dynamics options ``dyn`` (one value per key of :data:`DYNAMICS_KEYS`), e.g. ``mlp_wd0.1``."""
+    return dyn["dynamics_structure"] + (f"_wd{dyn['dynamics_weight_decay']}" if dyn["dynamics_weight_decay"] else "")
+
+
+def _dynamics(run: Path, n_demos: int, seed: int, dyn: dict[str, Any], trajs, env) -> tuple[RMBIL, float]:
+    """The shared Neural ODE + CVAE of (n_demos, seed, dynamics options): trained once, then loaded."""
+    path = run / "cache" / f"dynamics_{dynamics_tag(dyn)}_{n_demos}demos_seed{seed}.zip"
     if path.exists():
         return RMBIL.load(path, demonstrations=trajs), json.loads(path.with_suffix(".json").read_text())["seconds"]
     torch.manual_seed(seed)
-    model = RMBIL(trajs, rng=np.random.default_rng(seed), **kwargs, **BASE)
+    model = RMBIL(trajs, rng=np.random.default_rng(seed), **_spaces(env), **dyn, **BASE)
     start = time.perf_counter()
     model.train_dynamics()
     model.train_generator()
@@ -141,8 +157,8 @@ def run_cell(
     trajs = demos.load(ENV_ID, n_demos, kind=kind)
     held_out = demos.load(ENV_ID, 50, kind="deterministic" if kind == "stochastic" else "stochastic")[-HELD_OUT:]
     overrides = {**CONTROLLER, **VARIANTS[variant]}
-    structure = overrides.pop("dynamics_structure", "mlp")
-    base, dyn_seconds = _dynamics(run, n_demos, seed, structure, trajs, env)
+    dyn = {key: overrides.pop(key, default) for key, default in DYNAMICS_KEYS.items()}
+    base, dyn_seconds = _dynamics(run, n_demos, seed, dyn, trajs, env)
     model = copy.deepcopy(base)
     model.config = dataclasses.replace(model.config, **overrides)
     if overrides.get("gain") is not None:
@@ -184,9 +200,9 @@ def table(cell_files: list[Path]) -> str:
         record = json.loads(path.read_text())
         groups.setdefault((record["variant"], record["n_demos"]), []).append(record)
     lines = [
-        "| variant | demos | seeds | normalized return (training K_n) | raw return | K_n = 1 | K_n = 10 | fit time (s) "
-        "| implied action MSE | input-sensitivity R^2 |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| variant | demos | seeds | episodes per seed | normalized return (training K_n) | raw return | K_n = 1 | K_n = 10 "
+        "| fit time (s) | implied action MSE | input-sensitivity R^2 |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for (variant, n_demos), records in sorted(groups.items(), key=lambda kv: (kv[0][1], kv[0][0])):
         first = {k: v for k, v in records[0]["returns"].items()}
@@ -201,6 +217,8 @@ def table(cell_files: list[Path]) -> str:
             return np.concatenate(values) if values else np.array([np.nan])
 
         raw = pooled(train_key)
+        counts = sorted({len(r["returns"][train_key]["raw"]) for r in records})
+        episodes = "/".join(str(c) for c in counts)
         norm = demos.normalize_return(ENV_ID, raw)
         other = []
         for gain in ("1.0", "10.0"):
@@ -210,7 +228,7 @@ def table(cell_files: list[Path]) -> str:
         iam = np.mean([d["implied_action_mse"] for d in diag]) if diag[0] else np.nan
         r2 = np.mean([d["input_sensitivity_r2"] for d in diag]) if diag[0] else np.nan
         lines.append(
-            f"| {variant} | {n_demos} | {len(records)} | {np.mean(norm):.3f} ± {np.std(norm):.3f} | {np.mean(raw):.0f} "
+            f"| {variant} | {n_demos} | {len(records)} | {episodes} | {np.mean(norm):.3f} ± {np.std(norm):.3f} | {np.mean(raw):.0f} "
             f"| {other[0]} | {other[1]} | {np.mean([r['fit_seconds'] for r in records]):.0f} "
             f"| {'-' if np.isnan(iam) else f'{iam:.4f}'} | {'-' if np.isnan(r2) else f'{r2:.3f}'} |"
         )

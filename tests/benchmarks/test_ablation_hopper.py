@@ -1,0 +1,63 @@
+"""The Hopper ablation runner: variant names the CLI can parse, overrides RMBILConfig accepts, cache keys, table."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import pytest
+
+from benchmarks import ablation_hopper as A
+from sb3_rmbil.presets import RMBILConfig, make_config
+
+
+@pytest.mark.parametrize("variant", sorted(A.VARIANTS))
+def test_variant_names_survive_the_comma_separated_cli(variant: str) -> None:
+    assert "," not in variant and "/" not in variant and variant != "bc"
+
+
+@pytest.mark.parametrize("variant", sorted(A.VARIANTS))
+def test_variant_overrides_are_config_fields(variant: str) -> None:
+    fields = {f.name for f in dataclasses.fields(RMBILConfig)}
+    unknown = set({**A.CONTROLLER, **A.VARIANTS[variant]}) - fields
+    assert not unknown, f"{variant}: not RMBILConfig fields: {unknown}"
+
+
+def test_default_variant_is_the_default_preset() -> None:
+    default = make_config("default")
+    for key, value in A.DEFAULT.items():
+        assert getattr(default, key) == value, key
+    assert A.VARIANTS["ac+noise0.01"] == A.DEFAULT
+
+
+def test_dynamics_tag_forks_on_every_dynamics_option() -> None:
+    assert A.dynamics_tag(dict(A.DYNAMICS_KEYS)) == "mlp"  # the name of the caches made before the option existed
+    tags = {
+        A.dynamics_tag({**A.DYNAMICS_KEYS, **{k: v for k, v in A.VARIANTS[name].items() if k in A.DYNAMICS_KEYS}})
+        for name in A.VARIANTS
+    }
+    assert {"mlp", "input_affine", "mlp_wd0.1"} <= tags
+
+
+def _cell(variant: str, seed: int, returns: list[float], episodes_key: str = "0.1") -> dict:
+    return {
+        "variant": variant,
+        "n_demos": 5,
+        "seed": seed,
+        "fit_seconds": 10.0,
+        "diagnostics": {"implied_action_mse": 0.01, "input_sensitivity_r2": 0.9},
+        "returns": {episodes_key: {"raw": returns}, "1.0": {"raw": returns}, "10.0": {"raw": returns}},
+    }
+
+
+def test_table_pools_seeds_and_reports_episode_counts(tmp_path: Path) -> None:
+    cells = []
+    for seed, returns in enumerate([[1000.0, 2000.0], [3000.0] * 3]):
+        path = tmp_path / f"ac_{seed}.json"
+        path.write_text(json.dumps(_cell("ac", seed, returns)))
+        cells.append(path)
+    row = next(line for line in A.table(cells).splitlines() if line.startswith("| ac "))
+    cols = [c.strip() for c in row.strip("|").split("|")]
+    assert cols[:4] == ["ac", "5", "2", "2/3"]
+    assert cols[5] == "2400"  # mean raw return over the 5 pooled episodes
