@@ -228,7 +228,8 @@ def table(cell_files: list[Path]) -> str:
         iam = np.mean([d["implied_action_mse"] for d in diag]) if diag[0] else np.nan
         r2 = np.mean([d["input_sensitivity_r2"] for d in diag]) if diag[0] else np.nan
         lines.append(
-            f"| {variant} | {n_demos} | {len(records)} | {episodes} | {np.mean(norm):.3f} ± {np.std(norm):.3f} | {np.mean(raw):.0f} "
+            f"| {variant} | {n_demos} | {len(records)} | {episodes} | {np.mean(norm):.3f} ± {np.std(norm):.3f} "
+            f"| {np.mean(raw):.0f} "
             f"| {other[0]} | {other[1]} | {np.mean([r['fit_seconds'] for r in records]):.0f} "
             f"| {'-' if np.isnan(iam) else f'{iam:.4f}'} | {'-' if np.isnan(r2) else f'{r2:.3f}'} |"
         )
