@@ -14,6 +14,7 @@ import argparse
 import json
 import re
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -34,6 +35,29 @@ class _Uniform(BasePolicy):
         low = torch.as_tensor(self.action_space.low)
         high = torch.as_tensor(self.action_space.high)
         return low + (high - low) * torch.rand(observation.shape[0], low.shape[0])
+
+
+class FallRecorder:
+    """``evaluate_policy`` callback: per episode, the step of the first fall and the distance walked.
+
+    A fall is the first step whose termination :class:`~sb3_rmbil.envs.IgnoreTermination` suppressed (where the
+    standard protocol would have ended the episode); ``None`` when the robot never fell. The distance is the torso's
+    final ``x_position``. Episodes are appended in the order ``evaluate_policy`` appends its returns.
+    """
+
+    def __init__(self) -> None:
+        self.first_fall: list[int | None] = []
+        self.distance: list[float] = []
+        self._fall: dict[int, int] = {}
+
+    def __call__(self, locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
+        """Records sub-env ``locals_["i"]``'s step."""
+        i, info = locals_["i"], locals_["info"]
+        if info.get("termination_ignored") and i not in self._fall:
+            self._fall[i] = int(locals_["current_lengths"][i])
+        if locals_["done"]:
+            self.first_fall.append(self._fall.pop(i, None))
+            self.distance.append(float(info.get("x_position", np.nan)))
 
 
 def _load(path: Path) -> BasePolicy:
@@ -84,6 +108,35 @@ def table(result_files: list[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def falls_table(result_files: list[str]) -> str:
+    """Markdown table: per policy and env, the share of episodes with a fall, the median step of the first fall
+    (over the episodes that fell) and the mean distance walked in 1000 steps. Files without fall records are skipped.
+    """
+    falls: dict[str, dict[str, list[int | None]]] = {}
+    dist: dict[str, dict[str, list[float]]] = {}
+    for path in result_files:
+        data = json.loads(Path(path).read_text())
+        for name, per_env in data.get("first_fall", {}).items():
+            variant = name.split("/")[0]
+            for env_id, values in per_env.items():
+                falls.setdefault(variant, {}).setdefault(env_id, []).extend(values)
+                dist.setdefault(variant, {}).setdefault(env_id, []).extend(data["distance"][name][env_id])
+    short = [e.split("/")[-1] for e in ENVS]
+    lines = [
+        "| policy | " + " | ".join(short) + " |",
+        "|---|" + "---|" * len(ENVS),
+    ]
+    for variant in sorted(falls):
+        cells = []
+        for env_id in ENVS:
+            values = falls[variant].get(env_id, [])
+            fell = [v for v in values if v is not None]
+            median = f"{np.median(fell):.0f}" if fell else "-"
+            cells.append(f"{len(fell) / max(len(values), 1):.0%} fell, at {median}; {np.mean(dist[variant][env_id]):.1f} m")
+        lines.append(f"| {variant} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--runs", nargs="+")
@@ -94,6 +147,9 @@ def main() -> None:
     args = parser.parse_args()
     if args.table:
         print(table(args.table), end="")
+        if any("first_fall" in json.loads(Path(f).read_text()) for f in args.table):
+            print("\nFalls (first step where the standard protocol would have ended the episode) and distance:\n")
+            print(falls_table(args.table), end="")
         return
     if not (args.runs and args.out):
         parser.error("--runs and --out are required (or --table)")
@@ -109,14 +165,22 @@ def main() -> None:
             if match and int(match["n"]) == args.n_demos:
                 policies[f"{match['variant']}/seed{match['seed']}"] = _load(path)
     results: dict[str, dict[str, list[float]]] = {}
+    falls: dict[str, dict[str, list[int | None]]] = {}
+    distance: dict[str, dict[str, list[float]]] = {}
     for name, policy in policies.items():
-        results[name] = {}
+        results[name], falls[name], distance[name] = {}, {}, {}
         for env_id in ENVS:
-            returns, _ = evaluate_returns(policy, env_id, args.episodes, 20_000, ignore_termination=True)
-            results[name][env_id] = returns
+            recorder = FallRecorder()
+            returns, _ = evaluate_returns(policy, env_id, args.episodes, 20_000, ignore_termination=True, callback=recorder)
+            results[name][env_id], falls[name][env_id], distance[name][env_id] = (
+                returns,
+                recorder.first_fall,
+                recorder.distance,
+            )
         print(name, {e.split("/")[-1]: round(float(np.mean(r))) for e, r in results[name].items()}, flush=True)
     with open(args.out, "x") as f:
-        json.dump({"episodes": args.episodes, "envs": ENVS, "returns": results}, f, indent=1)
+        record = {"episodes": args.episodes, "envs": ENVS, "returns": results, "first_fall": falls, "distance": distance}
+        json.dump(record, f, indent=1)
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ import dataclasses
 import json
 import time
 import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -798,6 +798,7 @@ def evaluate_returns(
     ignore_termination: bool = False,
     max_episode_steps: int | None = None,
     n_envs: int = 10,
+    callback: Callable[[dict[str, Any], dict[str, Any]], None] | None = None,
 ) -> tuple[list[float], list[int]]:
     """Per-episode returns and lengths of ``policy`` (deterministic) with SB3's ``evaluate_policy``.
 
@@ -811,6 +812,7 @@ def evaluate_returns(
             the +1 healthy bonus).
         max_episode_steps: Time limit (None: the env's own).
         n_envs: Sub-envs stepped together (batched ``predict``); SB3 spreads the episodes over them without bias.
+        callback: Passed to ``evaluate_policy``: called after every counted step of every sub-env with its locals.
     """
     from sb3_rmbil.envs import IgnoreTermination
 
@@ -824,7 +826,13 @@ def evaluate_returns(
     venv.seed(seed)
     try:
         returns, lengths = evaluate_policy(
-            policy, venv, n_eval_episodes=n_episodes, deterministic=True, return_episode_rewards=True, warn=False
+            policy,
+            venv,
+            n_eval_episodes=n_episodes,
+            deterministic=True,
+            return_episode_rewards=True,
+            warn=False,
+            callback=callback,
         )
     finally:
         venv.close()

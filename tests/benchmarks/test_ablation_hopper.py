@@ -6,6 +6,7 @@ import dataclasses
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from benchmarks import ablation_hopper as A
@@ -61,3 +62,27 @@ def test_table_pools_seeds_and_reports_episode_counts(tmp_path: Path) -> None:
     cols = [c.strip() for c in row.strip("|").split("|")]
     assert cols[:4] == ["ac", "5", "2", "2/3"]
     assert cols[5] == "2400"  # mean raw return over the 5 pooled episodes
+
+
+def test_fall_recorder_keeps_the_first_fall_per_episode_and_sub_env() -> None:
+    from benchmarks.ablation_robustness import FallRecorder
+
+    recorder = FallRecorder()
+    lengths = np.zeros(2, dtype=int)
+
+    def step(i: int, fell: bool, done: bool, x: float = 0.0) -> None:
+        lengths[i] += 1
+        info = {"x_position": x, **({"termination_ignored": True} if fell else {})}
+        recorder({"i": i, "info": info, "done": done, "current_lengths": lengths}, {})
+        if done:
+            lengths[i] = 0
+
+    step(0, False, False)
+    step(1, True, False)  # sub-env 1 falls at its first step ...
+    step(0, True, False)  # ... sub-env 0 at its second
+    step(0, True, False)  # a later unhealthy step is not a new fall
+    step(1, False, True, x=3.0)
+    step(0, False, True, x=5.0)
+    step(1, False, True, x=7.0)  # sub-env 1's second episode never fell
+    assert recorder.first_fall == [1, 2, None]
+    assert recorder.distance == [3.0, 5.0, 7.0]
