@@ -382,14 +382,16 @@ class RMBILLearner(Learner):
 class MBILLearner(RMBILLearner):
     """MBIL: RMBIL without noise injection, ``RMBIL(..., sigma_x=0)`` (phase 3 is skipped).
 
-    Settings are RMBIL's, plus ``equalize_epochs``: when True, the controller phase gets the robust phase's epochs too
-    (``controller_epochs += robust_epochs``), so MBIL and RMBIL train the controller for the same number of epochs.
-    Off by default: the plain ``sigma_x=0`` ablation. ``eval_gains`` defaults to the training gain only.
+    Settings are RMBIL's, plus ``equalize_epochs``: when True (the default), the controller phase gets the robust
+    phase's epochs too (``controller_epochs += robust_epochs``), so MBIL and RMBIL train the controller for the same
+    number of epochs and the comparison isolates the noise. On Hopper this matters: with 15 fewer epochs MBIL reached
+    0.82 normalized, with the same epochs 0.97 (``benchmarks/results/ablation_hopper``, variants ``ac`` and
+    ``ac+40ep``). False gives the plain ``sigma_x=0`` ablation. ``eval_gains`` defaults to the training gain only.
     """
 
     name = "mbil"
     defaults: ClassVar[dict[str, Any]] = dict(
-        preset="default", overrides={}, eval_gains=None, device="cpu", equalize_epochs=False
+        preset="default", overrides={}, eval_gains=None, device="cpu", equalize_epochs=True
     )
 
     def _overrides(self) -> dict[str, Any]:

@@ -216,3 +216,13 @@ def test_quick_tier_produces_every_output(tmp_path: Path) -> None:
     demos_table = out["demos"]["table"].read_text()
     for variant in ("bc", "dart", "gail", "mbil", "rmbil[K=0.1]", "rmbil[K=1]", "rmbil[K=10]"):
         assert f"| {variant} |" in demos_table
+
+
+def test_mbil_is_rmbil_without_noise_and_with_the_same_controller_epochs() -> None:
+    from sb3_rmbil.presets import make_config
+
+    cfg = make_config("default")
+    mbil = M.make_learner("mbil")
+    assert mbil._overrides() == {"sigma_x": 0.0, "controller_epochs": cfg.controller_epochs + cfg.robust_epochs}
+    plain = M.make_learner("mbil", equalize_epochs=False)
+    assert plain._overrides() == {"sigma_x": 0.0}
