@@ -42,22 +42,27 @@ class FallRecorder:
 
     A fall is the first step whose termination :class:`~sb3_rmbil.envs.IgnoreTermination` suppressed (where the
     standard protocol would have ended the episode); ``None`` when the robot never fell. The distance is the torso's
-    final ``x_position``. Episodes are appended in the order ``evaluate_policy`` appends its returns.
+    final ``x_position``, and ``distance_at_fall`` its ``x_position`` at the fall (the final one when it never fell).
+    Episodes are appended in the order ``evaluate_policy`` appends its returns.
     """
 
     def __init__(self) -> None:
         self.first_fall: list[int | None] = []
         self.distance: list[float] = []
-        self._fall: dict[int, int] = {}
+        self.distance_at_fall: list[float] = []
+        self._fall: dict[int, tuple[int, float]] = {}
 
     def __call__(self, locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
         """Records sub-env ``locals_["i"]``'s step."""
         i, info = locals_["i"], locals_["info"]
+        x = float(info.get("x_position", np.nan))
         if info.get("termination_ignored") and i not in self._fall:
-            self._fall[i] = int(locals_["current_lengths"][i])
+            self._fall[i] = (int(locals_["current_lengths"][i]), x)
         if locals_["done"]:
-            self.first_fall.append(self._fall.pop(i, None))
-            self.distance.append(float(info.get("x_position", np.nan)))
+            step, at_fall = self._fall.pop(i, (None, x))
+            self.first_fall.append(step)
+            self.distance.append(x)
+            self.distance_at_fall.append(at_fall)
 
 
 def _load(path: Path) -> BasePolicy:
@@ -110,29 +115,28 @@ def table(result_files: list[str]) -> str:
 
 def falls_table(result_files: list[str]) -> str:
     """Markdown table: per policy and env, the share of episodes with a fall, the median step of the first fall
-    (over the episodes that fell) and the mean distance walked in 1000 steps. Files without fall records are skipped.
+    (over the episodes that fell), the mean distance at the fall (or at the end, if none) and the mean distance after
+    1000 steps. Files without fall records are skipped.
     """
-    falls: dict[str, dict[str, list[int | None]]] = {}
-    dist: dict[str, dict[str, list[float]]] = {}
+    pooled: dict[str, dict[str, dict[str, list]]] = {}
     for path in result_files:
         data = json.loads(Path(path).read_text())
         for name, per_env in data.get("first_fall", {}).items():
-            variant = name.split("/")[0]
-            for env_id, values in per_env.items():
-                falls.setdefault(variant, {}).setdefault(env_id, []).extend(values)
-                dist.setdefault(variant, {}).setdefault(env_id, []).extend(data["distance"][name][env_id])
-    short = [e.split("/")[-1] for e in ENVS]
-    lines = [
-        "| policy | " + " | ".join(short) + " |",
-        "|---|" + "---|" * len(ENVS),
-    ]
-    for variant in sorted(falls):
+            for env_id in per_env:
+                cell = pooled.setdefault(name.split("/")[0], {}).setdefault(env_id, {})
+                for field in ("first_fall", "distance", "distance_at_fall"):
+                    cell.setdefault(field, []).extend(data.get(field, {}).get(name, {}).get(env_id, []))
+    lines = ["| policy | " + " | ".join(e.split("/")[-1] for e in ENVS) + " |", "|---|" + "---|" * len(ENVS)]
+    for variant, per_env in sorted(pooled.items()):
         cells = []
         for env_id in ENVS:
-            values = falls[variant].get(env_id, [])
-            fell = [v for v in values if v is not None]
-            median = f"{np.median(fell):.0f}" if fell else "-"
-            cells.append(f"{len(fell) / max(len(values), 1):.0%} fell, at {median}; {np.mean(dist[variant][env_id]):.1f} m")
+            cell = per_env.get(env_id, {"first_fall": []})
+            fell = [v for v in cell["first_fall"] if v is not None]
+            at = f"step {np.median(fell):.0f}" if fell else "-"
+            at_fall = f"{np.mean(cell['distance_at_fall']):.1f} m" if cell.get("distance_at_fall") else "-"
+            cells.append(
+                f"{len(fell) / max(len(cell['first_fall']), 1):.0%} fell, {at}; {at_fall} / {np.mean(cell['distance']):.1f} m"
+            )
         lines.append(f"| {variant} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -148,7 +152,10 @@ def main() -> None:
     if args.table:
         print(table(args.table), end="")
         if any("first_fall" in json.loads(Path(f).read_text()) for f in args.table):
-            print("\nFalls (first step where the standard protocol would have ended the episode) and distance:\n")
+            print(
+                "\nFalls (the first step where the standard protocol would have ended the episode), median step of the"
+                " fall, and distance walked at the fall / after 1000 steps:\n"
+            )
             print(falls_table(args.table), end="")
         return
     if not (args.runs and args.out):
@@ -165,22 +172,19 @@ def main() -> None:
             if match and int(match["n"]) == args.n_demos:
                 policies[f"{match['variant']}/seed{match['seed']}"] = _load(path)
     results: dict[str, dict[str, list[float]]] = {}
-    falls: dict[str, dict[str, list[int | None]]] = {}
-    distance: dict[str, dict[str, list[float]]] = {}
+    fields = ("first_fall", "distance", "distance_at_fall")
+    recorded: dict[str, dict[str, dict[str, list]]] = {field: {} for field in fields}
     for name, policy in policies.items():
-        results[name], falls[name], distance[name] = {}, {}, {}
+        results[name] = {}
         for env_id in ENVS:
             recorder = FallRecorder()
             returns, _ = evaluate_returns(policy, env_id, args.episodes, 20_000, ignore_termination=True, callback=recorder)
-            results[name][env_id], falls[name][env_id], distance[name][env_id] = (
-                returns,
-                recorder.first_fall,
-                recorder.distance,
-            )
+            results[name][env_id] = returns
+            for field in fields:
+                recorded[field].setdefault(name, {})[env_id] = getattr(recorder, field)
         print(name, {e.split("/")[-1]: round(float(np.mean(r))) for e, r in results[name].items()}, flush=True)
     with open(args.out, "x") as f:
-        record = {"episodes": args.episodes, "envs": ENVS, "returns": results, "first_fall": falls, "distance": distance}
-        json.dump(record, f, indent=1)
+        json.dump({"episodes": args.episodes, "envs": ENVS, "returns": results, **recorded}, f, indent=1)
 
 
 if __name__ == "__main__":

@@ -80,9 +80,10 @@ def test_fall_recorder_keeps_the_first_fall_per_episode_and_sub_env() -> None:
     step(0, False, False)
     step(1, True, False)  # sub-env 1 falls at its first step ...
     step(0, True, False)  # ... sub-env 0 at its second
-    step(0, True, False)  # a later unhealthy step is not a new fall
+    step(0, True, False, x=1.0)  # a later unhealthy step is not a new fall
     step(1, False, True, x=3.0)
     step(0, False, True, x=5.0)
     step(1, False, True, x=7.0)  # sub-env 1's second episode never fell
     assert recorder.first_fall == [1, 2, None]
     assert recorder.distance == [3.0, 5.0, 7.0]
+    assert recorder.distance_at_fall == [0.0, 0.0, 7.0]  # x at the fall; the final x when it never fell
