@@ -46,8 +46,9 @@ DEFAULT: dict[str, Any] = dict(action_consistency=1.0, sigma_x=0.01, noise_mode=
 #: The variants: overrides of the controller phases (the keys of ``DYNAMICS_KEYS`` fork the cached dynamics).
 VARIANTS: dict[str, dict[str, Any]] = {
     # The paper's procedure at CPU size: K_n = 0.1, tau = 10, every-step noise 0.25 (Table 3).
-    "paper": dict(sigma_x=0.25, noise_mode="every_step"),
-    "mbil": dict(sigma_x=0.0),
+    # Every variant sets action_consistency explicitly: a cached model carries the preset of the day it was saved.
+    "paper": dict(sigma_x=0.25, noise_mode="every_step", action_consistency=0.0),
+    "mbil": dict(sigma_x=0.0, action_consistency=0.0),
     # (f) action consistency (beyond the paper): + ||pi(K_n (x_{t+1} - x_t), x_t) - u_t||^2 on the expert's states.
     "ac": dict(action_consistency=1.0, sigma_x=0.0),
     "ac+noise": dict(action_consistency=1.0, sigma_x=0.05, noise_mode="every_step"),

@@ -25,6 +25,17 @@ def test_variant_overrides_are_config_fields(variant: str) -> None:
     assert not unknown, f"{variant}: not RMBILConfig fields: {unknown}"
 
 
+@pytest.mark.parametrize("variant", sorted(A.VARIANTS))
+def test_variants_set_every_option_a_cached_model_may_carry_differently(variant: str) -> None:
+    # A cached dynamics fit is loaded with the preset of the day it was saved, so a variant that leaves one of
+    # these to the preset silently inherits an old value (this once turned "mbil" into "ac" on some seeds).
+    overrides = {**A.CONTROLLER, **A.VARIANTS[variant]}
+    for key in ("sigma_x", "action_consistency", "controller_epochs", "robust_epochs"):
+        assert key in overrides, f"{variant} leaves {key} to the cached model"
+    if overrides["sigma_x"] > 0:
+        assert "noise_mode" in overrides, f"{variant} leaves noise_mode to the cached model"
+
+
 def test_default_variant_is_the_default_preset() -> None:
     default = make_config("default")
     for key, value in A.DEFAULT.items():
