@@ -80,12 +80,16 @@ def _cell_name(path: Path) -> str:
     return path.name
 
 
-def table(result_files: list[str]) -> str:
-    """Markdown table: per policy and env, normalized mean ± std (expert and random measured in the same file)."""
+def table(results: list[dict[str, Any]]) -> str:
+    """Markdown table: per policy and env, normalized mean ± std over the loaded result files ``results``.
+
+    Every file measures the expert and a random policy again; the first file's are the references.
+    """
     rows: dict[str, dict[str, list[float]]] = {}
+    seeds: dict[str, set[str]] = {}
     refs: dict[str, dict[str, float]] = {}
-    for path in result_files:
-        data = json.loads(Path(path).read_text())["returns"]
+    for index, result in enumerate(results):
+        data = result["returns"]
         for env_id in ENVS:
             refs.setdefault(
                 env_id, {"expert": float(np.mean(data["expert"][env_id])), "random": float(np.mean(data["random"][env_id]))}
@@ -94,6 +98,7 @@ def table(result_files: list[str]) -> str:
             if name in ("expert", "random"):
                 continue
             variant = name.split("/")[0]
+            seeds.setdefault(variant, set()).add(f"{index}/{name}")
             for env_id, returns in per_env.items():
                 rows.setdefault(variant, {}).setdefault(env_id, []).extend(returns)
     short = [e.split("/")[-1] for e in ENVS]
@@ -101,31 +106,29 @@ def table(result_files: list[str]) -> str:
     lines.append("| expert (raw return) | - | " + " | ".join(f"{refs[e]['expert']:.0f}" for e in ENVS) + " |")
     lines.append("| random (raw return) | - | " + " | ".join(f"{refs[e]['random']:.0f}" for e in ENVS) + " |")
     for variant, per_env in sorted(rows.items()):
-        n_seeds = sum(
-            1 for path in result_files for k in json.loads(Path(path).read_text())["returns"] if k.startswith(variant + "/")
-        )
         cells = []
         for env_id in ENVS:
             ref = refs[env_id]
             norm = (np.asarray(per_env[env_id]) - ref["random"]) / (ref["expert"] - ref["random"])
             cells.append(f"{np.mean(norm):.2f} ± {np.std(norm):.2f}")
-        lines.append(f"| {variant} | {n_seeds} | " + " | ".join(cells) + " |")
+        lines.append(f"| {variant} | {len(seeds[variant])} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
-def falls_table(result_files: list[str]) -> str:
+def falls_table(results: list[dict[str, Any]]) -> str:
     """Markdown table: per policy and env, the share of episodes with a fall, the median step of the first fall
     (over the episodes that fell), the mean distance at the fall (or at the end, if none) and the mean distance after
-    1000 steps. Files without fall records are skipped.
+    1000 steps. Files without fall records are skipped; ``""`` when none has them.
     """
     pooled: dict[str, dict[str, dict[str, list]]] = {}
-    for path in result_files:
-        data = json.loads(Path(path).read_text())
+    for data in results:
         for name, per_env in data.get("first_fall", {}).items():
             for env_id in per_env:
                 cell = pooled.setdefault(name.split("/")[0], {}).setdefault(env_id, {})
                 for field in ("first_fall", "distance", "distance_at_fall"):
                     cell.setdefault(field, []).extend(data.get(field, {}).get(name, {}).get(env_id, []))
+    if not pooled:
+        return ""
     lines = ["| policy | " + " | ".join(e.split("/")[-1] for e in ENVS) + " |", "|---|" + "---|" * len(ENVS)]
     for variant, per_env in sorted(pooled.items()):
         cells = []
@@ -150,13 +153,15 @@ def main() -> None:
     parser.add_argument("--out")
     args = parser.parse_args()
     if args.table:
-        print(table(args.table), end="")
-        if any("first_fall" in json.loads(Path(f).read_text()) for f in args.table):
+        results = [json.loads(Path(path).read_text()) for path in args.table]
+        print(table(results), end="")
+        falls = falls_table(results)
+        if falls:
             print(
                 "\nFalls (the first step where the standard protocol would have ended the episode), median step of the"
                 " fall, and distance walked at the fall / after 1000 steps:\n"
             )
-            print(falls_table(args.table), end="")
+            print(falls, end="")
         return
     if not (args.runs and args.out):
         parser.error("--runs and --out are required (or --table)")

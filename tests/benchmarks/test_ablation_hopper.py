@@ -98,3 +98,23 @@ def test_fall_recorder_keeps_the_first_fall_per_episode_and_sub_env() -> None:
     assert recorder.first_fall == [1, 2, None]
     assert recorder.distance == [3.0, 5.0, 7.0]
     assert recorder.distance_at_fall == [0.0, 0.0, 7.0]  # x at the fall; the final x when it never fell
+
+
+def test_robustness_tables_pool_files_and_skip_missing_fall_records() -> None:
+    from benchmarks.ablation_robustness import ENVS, falls_table, table
+
+    def result(names: list[str], with_falls: bool) -> dict:
+        per_env = {env: [1000.0, 2000.0] for env in ENVS}
+        data = {"returns": {"expert": per_env, "random": {env: [0.0] for env in ENVS}, **{n: per_env for n in names}}}
+        if with_falls:
+            data["first_fall"] = {n: {env: [None, 300] for env in ENVS} for n in names}
+            data["distance"] = {n: {env: [20.0, 8.0] for env in ENVS} for n in names}
+        return data
+
+    results = [result(["rmbil/seed0", "rmbil/seed1"], False), result(["rmbil/seed0"], True)]
+    row = next(line for line in table(results).splitlines() if line.startswith("| rmbil "))
+    assert row.split("|")[2].strip() == "3"  # seed 0 of the second file is another fit
+    assert "1.00 ± 0.33" in row  # (1000 or 2000 - random 0) / (expert 1500 - 0), pooled
+    assert falls_table(results[:1]) == ""
+    falls_row = next(line for line in falls_table(results).splitlines() if line.startswith("| rmbil "))
+    assert "50% fell, step 300; - / 14.0 m" in falls_row
