@@ -29,6 +29,7 @@ import math
 import os
 import shutil
 import time
+import warnings
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -143,6 +144,23 @@ def write_json_once(path: Path, obj: Any) -> None:
     write_once(path, json.dumps(obj, indent=1, default=_json_default) + "\n")
 
 
+def write_cell(path: Path, obj: Any) -> bool:
+    """:func:`write_json_once` of a result cell, for run folders shared by several processes.
+
+    If the cell appeared while this process was computing it (another process on the same folder finished it
+    first), the existing file is kept, since finished results are never overwritten, and a warning says so.
+
+    Returns:
+        Whether this process wrote the file.
+    """
+    try:
+        write_json_once(path, obj)
+    except FileExistsError:
+        warnings.warn(f"{path} was written meanwhile by another process; keeping that one.", stacklevel=2)
+        return False
+    return True
+
+
 def replace_file(path: Path, data: str | bytes) -> None:
     """Writes a summary file atomically, replacing the previous version (summaries are derived from the cells)."""
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -173,7 +191,8 @@ def env_tag(env_id: str) -> str:
 def open_run(config: HarnessConfig, methods: Iterable[str]) -> None:
     """Creates the run folder, or checks that a resumed one has the same settings.
 
-    Writes ``run.json`` and ``methods/<method>.json`` the first time each is needed.
+    Writes ``run.json`` and ``methods/<method>.json`` the first time each is needed, for each method and for the
+    companion methods they start from (their fits are made in the same folder).
 
     Raises:
         RunSettingsError: If the folder was started with other global or per-method settings.
@@ -181,6 +200,11 @@ def open_run(config: HarnessConfig, methods: Iterable[str]) -> None:
     run = config.run_dir
     run.mkdir(parents=True, exist_ok=True)
     _check_or_write(run / "run.json", config.fingerprint(), "the run")
+    methods = list(methods)
+    for method in list(methods):
+        companion = config.learner(method).companion()
+        if companion is not None and companion not in methods:
+            methods.append(companion)
     for method in methods:
         _check_or_write(run / "methods" / f"{method}.json", config.learner(method).settings, f"method {method!r}")
 
@@ -264,6 +288,9 @@ def ensure_fit(config: HarnessConfig, env_id: str, method: str, n_demos: int, se
     The fit is written into a temporary folder and renamed into place once ``fit.json`` is in it, so an interrupted
     fit leaves no finished-looking folder.
 
+    A learner with a companion method (:meth:`benchmarks.methods.Learner.companion`, e.g. MBIL reusing RMBIL's
+    Neural ODE) gets that method's fit of the same cell first, loaded or fitted here.
+
     Returns:
         ``(learner, fit info)``.
     """
@@ -271,6 +298,14 @@ def ensure_fit(config: HarnessConfig, env_id: str, method: str, n_demos: int, se
     if (final / "fit.json").exists():
         info = read_json(final / "fit.json")
         return M.get_method(method).load(final, env_id, info["settings"]), info
+    learner = config.learner(method)
+    companion = learner.companion()
+    if companion is not None:
+        if companion == method:
+            raise ValueError(f"{method}: a method cannot be its own companion.")
+        donor, donor_info = ensure_fit(config, env_id, companion, n_demos, seed)
+        # Recorded relative to the run folder, so the record stays true when the folder moves.
+        learner.use_companion(donor, donor_info, fit_dir(config, env_id, companion, n_demos, seed).relative_to(config.run_dir))
     indices = demo_indices(n_demos, seed, n_shipped(env_id, config.demo_kind))
     trajs = load_demos(env_id, indices, config.demo_kind, config.max_demo_steps)
     tmp = final.with_name(f".{final.name}.tmp-{os.getpid()}")
@@ -278,7 +313,6 @@ def ensure_fit(config: HarnessConfig, env_id: str, method: str, n_demos: int, se
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
     try:
-        learner = config.learner(method)
         info = learner.fit(trajs, env_id, seed, log_dir=tmp / "log", progress_bar=config.progress)
         learner.save(tmp)
         info["demo_indices"] = indices
@@ -287,8 +321,12 @@ def ensure_fit(config: HarnessConfig, env_id: str, method: str, n_demos: int, se
         info["predict_us"] = M.predict_latency_us(learner.policy, trajs[0].obs[0])
         info["torch_threads"] = th.get_num_threads()
         write_json_once(tmp / "fit.json", info)
-        if final.exists():
-            raise FileExistsError(f"{final} exists; finished fits are never overwritten.")
+        if (final / "fit.json").exists():
+            # Another process on the same run folder finished this fit first: keep its fit, which cells may use.
+            shutil.rmtree(tmp, ignore_errors=True)
+            warnings.warn(f"{final} was fitted meanwhile by another process; using that fit.", stacklevel=2)
+            info = read_json(final / "fit.json")
+            return M.get_method(method).load(final, env_id, info["settings"]), info
         os.rename(tmp, final)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -354,7 +392,7 @@ def run_demos(
         start = time.perf_counter()
         eval_seed = DEMOS_EVAL_SEED + 1000 * seed
         variants = evaluate_variants(learner, "demos", env_id, config.eval_episodes, eval_seed, config)
-        write_json_once(
+        write_cell(
             path,
             dict(
                 experiment="demos",
@@ -502,7 +540,7 @@ def run_robustness(
             learner, info = ensure_fit(config, env_id, method, config.robust_demos, seed)
             variants = evaluate_variants(learner, "robustness", terrain, config.robust_episodes, eval_seed, config, **kwargs)
             fit = fit_summary(info)
-        write_json_once(
+        write_cell(
             path,
             dict(
                 experiment="robustness",
@@ -704,7 +742,7 @@ def run_dynamics(
         if npz.exists():  # left by an interrupted cell: the JSON, written last, is what marks a cell finished
             npz.unlink()
         write_once(npz, _npz_bytes(arrays))
-        write_json_once(path, result)
+        write_cell(path, result)
     return summarize_dynamics(config)
 
 

@@ -22,6 +22,7 @@ import abc
 import copy
 import dataclasses
 import json
+import math
 import time
 import warnings
 from collections.abc import Callable, Iterator, Sequence
@@ -262,6 +263,10 @@ class Learner(abc.ABC):
             expert_queries=0,
         )
         info.update(extra)
+        if info.get("reused_seconds"):
+            # Work taken from a companion fit (see companion()) is part of what this fit cost.
+            info["own_fit_seconds"] = info["fit_seconds"]
+            info["fit_seconds"] += info["reused_seconds"]
         info["settings"] = self.settings
         self.info = _jsonable(info)
         return self.info
@@ -277,6 +282,18 @@ class Learner(abc.ABC):
         progress_bar: bool,
     ) -> dict[str, Any]:
         """Trains and sets ``self._policy``; returns the method's entries of the info dict."""
+
+    def companion(self) -> str | None:
+        """Name of a method whose fit on the same cell (env, demonstrations, seed) this fit starts from.
+
+        The harness fits (or loads) that companion first and hands it over with :meth:`use_companion` before
+        :meth:`fit`. None (the default): the fit stands alone.
+        """
+        return None
+
+    def use_companion(self, learner: Learner, info: dict[str, Any], directory: str | Path) -> None:
+        """Receives the finished companion fit named by :meth:`companion` (its learner, info dict and folder)."""
+        raise NotImplementedError(f"{self.name} has no companion fit.")
 
     def variants(self, purpose: str = "demos") -> Iterator[tuple[str, BasePolicy]]:
         """The policies to evaluate, by name: ``(variant_name, policy)`` pairs.
@@ -379,20 +396,59 @@ class RMBILLearner(Learner):
         self._policy = self.model.policy
 
 
+#: ``RMBILConfig`` fields that shape phase 1 (the Neural ODE). Two fits with the same data, seed and these fields
+#: train the same dynamics model, whatever their controller, noise and generator settings.
+DYNAMICS_FIELDS: tuple[str, ...] = (
+    "dynamics_hidden",
+    "dynamics_structure",
+    "activation",
+    "solver",
+    "rtol",
+    "atol",
+    "substeps",
+    "adjoint",
+    "horizon",
+    "batch_size",
+    "dynamics_lr",
+    "lr_decay",
+    "lr_decay_every",
+    "dynamics_epochs",
+    "dynamics_tol",
+    "dynamics_weight_decay",
+    "windows_per_epoch",
+    "max_grad_norm",
+)
+
+
 class MBILLearner(RMBILLearner):
     """MBIL: RMBIL without noise injection, ``RMBIL(..., sigma_x=0)`` (phase 3 is skipped).
 
-    Settings are RMBIL's, plus ``equalize_epochs``: when True (the default), the controller phase gets the robust
-    phase's epochs too (``controller_epochs += robust_epochs``), so MBIL and RMBIL train the controller for the same
-    number of epochs and the comparison isolates the noise. On Hopper this matters: with 15 fewer epochs MBIL reached
-    0.82 normalized, with the same epochs 0.97 (``benchmarks/results/ablation_hopper``, variants ``ac`` and
-    ``ac+40ep``). False gives the plain ``sigma_x=0`` ablation. ``eval_gains`` defaults to the training gain only.
+    Settings are RMBIL's, plus:
+
+    * ``equalize_epochs``: when True (the default), the controller phase gets the robust phase's epochs too
+      (``controller_epochs += robust_epochs``), so MBIL and RMBIL train the controller for the same number of epochs
+      and the comparison isolates the noise. On Hopper this matters: with 15 fewer epochs MBIL reached 0.82
+      normalized, with the same epochs 0.97 (``benchmarks/results/ablation_hopper``, variants ``ac`` and ``ac+40ep``).
+      False gives the plain ``sigma_x=0`` ablation.
+    * ``reuse_dynamics``: when True (the default), the harness first fits (or loads) the ``rmbil`` cell with the same
+      env, demonstrations and seed, and MBIL starts from its Neural ODE instead of training its own (phase 1 is
+      ``skipped`` in MBIL's phases; ``dynamics_from`` in the info names the fit it came from). Trained alone, the
+      model would be the same one: same data, same seed, same phase-1 settings (:data:`DYNAMICS_FIELDS`, checked).
+      The pair then differs only in the controller's training, which is what the comparison is about, and MBIL costs
+      half as much. Its ``fit_seconds`` still counts the reused phase (``own_fit_seconds`` without it). Without a
+      companion (``Learner.fit`` called directly) MBIL trains its own dynamics.
+
+    ``eval_gains`` defaults to the training gain only.
     """
 
     name = "mbil"
     defaults: ClassVar[dict[str, Any]] = dict(
-        preset="default", overrides={}, eval_gains=None, device="cpu", equalize_epochs=True
+        preset="default", overrides={}, eval_gains=None, device="cpu", equalize_epochs=True, reuse_dynamics=True
     )
+
+    def __init__(self, **settings: Any) -> None:
+        super().__init__(**settings)
+        self._donor: tuple[RMBIL, dict[str, Any], str] | None = None
 
     def _overrides(self) -> dict[str, Any]:
         overrides = {**super()._overrides(), "sigma_x": 0.0}
@@ -402,6 +458,68 @@ class MBILLearner(RMBILLearner):
             cfg = make_config(self.settings["preset"], **{k: v for k, v in overrides.items() if k != "sigma_x"})
             overrides["controller_epochs"] = cfg.controller_epochs + cfg.robust_epochs
         return overrides
+
+    def companion(self) -> str | None:
+        """``"rmbil"`` with ``reuse_dynamics``: MBIL starts from that cell's Neural ODE."""
+        return "rmbil" if self.settings["reuse_dynamics"] else None
+
+    def use_companion(self, learner: Learner, info: dict[str, Any], directory: str | Path) -> None:
+        """Takes the Neural ODE of a finished RMBIL fit of the same cell.
+
+        Raises:
+            TypeError: If ``learner`` is not an RMBIL learner.
+            ValueError: If its phase-1 settings (:data:`DYNAMICS_FIELDS`) differ from this MBIL's.
+        """
+        if not isinstance(learner, RMBILLearner) or not hasattr(learner, "model"):
+            raise TypeError(f"mbil reuses the dynamics of a fitted rmbil learner, got {type(learner).__name__}.")
+        from sb3_rmbil.presets import make_config
+
+        mine = make_config(self.settings["preset"], **self._overrides()).to_dict()
+        theirs = learner.model.config.to_dict()
+        differ = {k: (mine[k], theirs[k]) for k in DYNAMICS_FIELDS if mine[k] != theirs[k]}
+        if differ:
+            raise ValueError(
+                f"mbil cannot reuse the Neural ODE of {directory}: its phase-1 settings differ {differ} (mbil, rmbil). "
+                "Give both methods the same RMBIL configuration, or set reuse_dynamics=False for mbil."
+            )
+        self._donor = (learner.model, info, str(directory))
+
+    def _fit(self, demos, env_id, seed, *, logger, progress_bar) -> dict[str, Any]:
+        if self._donor is None:
+            return {**super()._fit(demos, env_id, seed, logger=logger, progress_bar=progress_bar), "dynamics_from": None}
+        donor, donor_info, directory = self._donor
+        obs_space, act_space, dt = env_spaces(env_id)
+        if not math.isclose(donor.sample_period, dt):
+            raise ValueError(f"mbil: the rmbil fit in {directory} has sample period {donor.sample_period}, the env {dt}.")
+        self.model = RMBIL(
+            demos,
+            observation_space=obs_space,
+            action_space=act_space,
+            rng=np.random.default_rng(seed),
+            device=self.settings["device"],
+            custom_logger=logger,
+            preset=self.settings["preset"],
+            sample_period=dt,
+            **self._overrides(),
+        )
+        for part in ("obs_normalizer", "act_normalizer"):
+            a, b = getattr(self.model, part).state_dict(), getattr(donor, part).state_dict()
+            if any(not th.allclose(a[k], b[k].to(a[k])) for k in a):
+                raise ValueError(
+                    f"mbil: the rmbil fit in {directory} was trained on other demonstrations ({part} differs); "
+                    "a companion fit must use the same cell."
+                )
+        self.model.dynamics.load_state_dict(donor.dynamics.state_dict())
+        self.model.learn(progress_bar=progress_bar, dynamics_epochs=0)
+        self._policy = self.model.policy
+        donor_phase = next(p for p in donor_info["phases"] if p["phase"] == "dynamics")
+        return dict(
+            sample_period=dt,
+            rmbil_config=self.model.config.to_dict(),
+            phases=[dataclasses.asdict(r) for r in self.model.history],
+            dynamics_from=dict(fit=directory, phase=donor_phase),
+            reused_seconds=float(donor_phase["seconds"]),
+        )
 
 
 # ---------------------------------------------------------------------------------------------------------- BC

@@ -65,6 +65,14 @@ def test_write_once_never_overwrites(tmp_path: Path) -> None:
     assert [p.name for p in path.parent.iterdir()] == ["cell.json"]  # no temporary file left behind
 
 
+def test_a_cell_written_meanwhile_by_another_process_is_kept(tmp_path: Path) -> None:
+    path = tmp_path / "cells" / "c.json"
+    assert experiments.write_cell(path, {"by": "first"})
+    with pytest.warns(UserWarning, match="another process"):
+        assert not experiments.write_cell(path, {"by": "second"})
+    assert json.loads(path.read_text()) == {"by": "first"}
+
+
 def test_demo_indices_are_nested_and_complete() -> None:
     small, large = experiments.demo_indices(5, 3, 50), experiments.demo_indices(10, 3, 50)
     assert set(small) <= set(large)
@@ -226,3 +234,75 @@ def test_mbil_is_rmbil_without_noise_and_with_the_same_controller_epochs() -> No
     assert mbil._overrides() == {"sigma_x": 0.0, "controller_epochs": cfg.controller_epochs + cfg.robust_epochs}
     plain = M.make_learner("mbil", equalize_epochs=False)
     assert plain._overrides() == {"sigma_x": 0.0}
+
+
+#: RMBIL/MBIL settings of a fit of seconds: small networks, one epoch per phase.
+TINY_RMBIL = dict(
+    dynamics_hidden=(16,),
+    controller_hidden=(16,),
+    generator_hidden=(16,),
+    dynamics_epochs=1,
+    controller_epochs=1,
+    robust_epochs=1,
+    generator_epochs=1,
+    windows_per_epoch=64,
+    batch_size=32,
+)
+
+
+def _tiny_rmbil_run(run_dir: Path, mbil_overrides: dict | None = None) -> experiments.HarnessConfig:
+    settings = {
+        "rmbil": dict(overrides=TINY_RMBIL, eval_gains=[0.1]),
+        "mbil": dict(overrides={**TINY_RMBIL, **(mbil_overrides or {})}),
+    }
+    return _config(run_dir, method_settings=settings)
+
+
+def test_mbil_starts_from_the_rmbil_cell_neural_ode(tmp_path: Path) -> None:
+    config = _tiny_rmbil_run(tmp_path / "run")
+    experiments.open_run(config, ["mbil"])
+    assert (config.run_dir / "methods" / "rmbil.json").is_file()  # the companion's settings are recorded too
+    mbil, info = experiments.ensure_fit(config, "Hopper-v4", "mbil", 1, 0)
+    rmbil_dir = experiments.fit_dir(config, "Hopper-v4", "rmbil", 1, 0)
+    assert (rmbil_dir / "fit.json").is_file()
+    rmbil_info = json.loads((rmbil_dir / "fit.json").read_text())
+    rmbil, _ = experiments.ensure_fit(config, "Hopper-v4", "rmbil", 1, 0)
+    for key, value in rmbil.model.dynamics.state_dict().items():
+        np.testing.assert_array_equal(mbil.model.dynamics.state_dict()[key].numpy(), value.numpy())
+    assert info["phases"][0]["phase"] == "dynamics" and info["phases"][0]["status"] == "skipped"
+    assert info["dynamics_from"]["fit"] == str(rmbil_dir.relative_to(config.run_dir))
+    rmbil_dyn = next(p for p in rmbil_info["phases"] if p["phase"] == "dynamics")
+    assert info["reused_seconds"] == pytest.approx(rmbil_dyn["seconds"])
+    assert info["fit_seconds"] == pytest.approx(info["own_fit_seconds"] + rmbil_dyn["seconds"])
+    assert info["rmbil_config"]["sigma_x"] == 0.0
+    # The loaded MBIL fit keeps the same dynamics.
+    reloaded, _ = experiments.ensure_fit(config, "Hopper-v4", "mbil", 1, 0)
+    for key, value in rmbil.model.dynamics.state_dict().items():
+        np.testing.assert_array_equal(reloaded.model.dynamics.state_dict()[key].numpy(), value.numpy())
+
+
+def test_mbil_refuses_a_neural_ode_trained_with_other_settings(tmp_path: Path) -> None:
+    config = _tiny_rmbil_run(tmp_path / "run", mbil_overrides=dict(dynamics_hidden=(8,)))
+    with pytest.raises(ValueError, match="dynamics_hidden"):
+        experiments.ensure_fit(config, "Hopper-v4", "mbil", 1, 0)
+    assert not experiments.fit_dir(config, "Hopper-v4", "mbil", 1, 0).exists()
+
+
+def test_mbil_refuses_a_neural_ode_of_other_demonstrations(tmp_path: Path) -> None:
+    config = _tiny_rmbil_run(tmp_path / "run")
+    donor, donor_info = experiments.ensure_fit(config, "Hopper-v4", "rmbil", 1, 0)
+    mbil = config.learner("mbil")
+    mbil.use_companion(donor, donor_info, "donor")
+    other = experiments.load_demos("Hopper-v4", [7], "stochastic", 50)
+    with pytest.raises(ValueError, match="other demonstrations"):
+        mbil.fit(other, "Hopper-v4", seed=0, progress_bar=False)
+
+
+def test_mbil_without_companion_trains_its_own_dynamics() -> None:
+    mbil = M.make_learner("mbil", overrides=TINY_RMBIL)
+    assert mbil.companion() == "rmbil"
+    assert M.make_learner("mbil", reuse_dynamics=False).companion() is None
+    trajs = experiments.load_demos("Hopper-v4", [0], "stochastic", 50)
+    info = mbil.fit(trajs, "Hopper-v4", seed=0, progress_bar=False)
+    assert info["dynamics_from"] is None and info["phases"][0]["status"] != "skipped"
+    assert "reused_seconds" not in info
