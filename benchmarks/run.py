@@ -72,13 +72,20 @@ ALL_METHODS = "rmbil,mbil,bc,dart,gail"
 DEFAULT_RESULTS = Path(__file__).resolve().parent / "results"
 
 
-def method_settings(quick: bool = False, gail_steps: int | None = None, gail_every: int | None = None) -> dict[str, dict]:
+def method_settings(
+    quick: bool = False,
+    gail_steps: int | None = None,
+    gail_every: int | None = None,
+    gail_robust_budgets: list[int] | None = None,
+) -> dict[str, dict]:
     """Per-method settings of the harness: :data:`RMBIL_CONFIG` for rmbil/mbil, :data:`METHOD_SETTINGS` for the rest.
 
     Args:
         quick: Apply the quick tier's tiny budgets.
         gail_steps: GAIL's training budget in env steps (overrides ``total_timesteps``).
         gail_every: Steps between GAIL checkpoints (overrides ``checkpoint_every``).
+        gail_robust_budgets: GAIL checkpoints evaluated as ``gail[<budget>]`` in the robustness experiment (overrides
+            ``robust_budgets``; None: every checkpoint).
     """
     rmbil = dict(preset=RMBIL_CONFIG["preset"], overrides=copy.deepcopy(RMBIL_CONFIG.get("overrides", {})))
     if quick:
@@ -93,6 +100,8 @@ def method_settings(quick: bool = False, gail_steps: int | None = None, gail_eve
         out["gail"]["total_timesteps"] = int(gail_steps)
     if gail_every is not None:
         out["gail"]["checkpoint_every"] = int(gail_every)
+    if gail_robust_budgets is not None:
+        out["gail"]["robust_budgets"] = [int(b) for b in gail_robust_budgets]
     return out
 
 
@@ -120,6 +129,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dyn-heldout", type=int, default=None, help="held-out demonstrations of the dynamics experiment (10)")
     p.add_argument("--gail-steps", type=int, default=None, help="GAIL training budget in env steps (default 1000000)")
     p.add_argument("--gail-checkpoint-every", type=int, default=None, help="steps between GAIL checkpoints (100000)")
+    p.add_argument(
+        "--gail-robust-budgets",
+        default=None,
+        help="GAIL checkpoints (steps, comma-separated) that the robustness experiment evaluates (default: all)",
+    )
     p.add_argument("--demo-kind", default="stochastic", choices=["stochastic", "deterministic"])
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: one core)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -154,7 +168,12 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, Path]]:
             harness[key] = getattr(args, key)
     config = X.HarnessConfig(
         run_dir=(args.out_root or DEFAULT_RESULTS) / name,
-        method_settings=method_settings(quick, args.gail_steps, args.gail_checkpoint_every),
+        method_settings=method_settings(
+            quick,
+            args.gail_steps,
+            args.gail_checkpoint_every,
+            _ints(args.gail_robust_budgets) if args.gail_robust_budgets else None,
+        ),
         demo_kind=args.demo_kind,
         progress=not args.no_progress,
         **harness,

@@ -306,3 +306,15 @@ def test_mbil_without_companion_trains_its_own_dynamics() -> None:
     info = mbil.fit(trajs, "Hopper-v4", seed=0, progress_bar=False)
     assert info["dynamics_from"] is None and info["phases"][0]["status"] != "skipped"
     assert "reused_seconds" not in info
+
+
+def test_gail_budget_flags_reach_the_gail_settings() -> None:
+    from benchmarks import run
+
+    args = ["--gail-steps", "200000", "--gail-checkpoint-every", "50000", "--gail-robust-budgets", "100000,200000"]
+    parsed = run.build_parser().parse_args(args)
+    settings = run.method_settings(False, parsed.gail_steps, parsed.gail_checkpoint_every, [100000, 200000])
+    assert settings["gail"]["total_timesteps"] == 200000 and settings["gail"]["checkpoint_every"] == 50000
+    assert settings["gail"]["robust_budgets"] == [100000, 200000]
+    assert parsed.gail_robust_budgets == "100000,200000"
+    assert "robust_budgets" not in run.method_settings()["gail"]
