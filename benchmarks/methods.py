@@ -350,9 +350,9 @@ class RMBILLearner(Learner):
     def _overrides(self) -> dict[str, Any]:
         return {k: tuple(v) if isinstance(v, list) else v for k, v in self.settings["overrides"].items()}
 
-    def _fit(self, demos, env_id, seed, *, logger, progress_bar) -> dict[str, Any]:
+    def _make_model(self, demos, env_id, seed, logger) -> RMBIL:
         obs_space, act_space, dt = env_spaces(env_id)
-        self.model = RMBIL(
+        return RMBIL(
             demos,
             observation_space=obs_space,
             action_space=act_space,
@@ -363,13 +363,19 @@ class RMBILLearner(Learner):
             sample_period=dt,
             **self._overrides(),
         )
-        self.model.learn(progress_bar=progress_bar)
-        self._policy = self.model.policy
+
+    def _fit_info(self) -> dict[str, Any]:
         return dict(
-            sample_period=dt,
+            sample_period=self.model.sample_period,
             rmbil_config=self.model.config.to_dict(),
             phases=[dataclasses.asdict(r) for r in self.model.history],
         )
+
+    def _fit(self, demos, env_id, seed, *, logger, progress_bar) -> dict[str, Any]:
+        self.model = self._make_model(demos, env_id, seed, logger)
+        self.model.learn(progress_bar=progress_bar)
+        self._policy = self.model.policy
+        return self._fit_info()
 
     def _gains(self) -> list[float]:
         gains = self.settings["eval_gains"]
@@ -488,20 +494,12 @@ class MBILLearner(RMBILLearner):
         if self._donor is None:
             return {**super()._fit(demos, env_id, seed, logger=logger, progress_bar=progress_bar), "dynamics_from": None}
         donor, donor_info, directory = self._donor
-        obs_space, act_space, dt = env_spaces(env_id)
-        if not math.isclose(donor.sample_period, dt):
-            raise ValueError(f"mbil: the rmbil fit in {directory} has sample period {donor.sample_period}, the env {dt}.")
-        self.model = RMBIL(
-            demos,
-            observation_space=obs_space,
-            action_space=act_space,
-            rng=np.random.default_rng(seed),
-            device=self.settings["device"],
-            custom_logger=logger,
-            preset=self.settings["preset"],
-            sample_period=dt,
-            **self._overrides(),
-        )
+        self.model = self._make_model(demos, env_id, seed, logger)
+        if not math.isclose(donor.sample_period, self.model.sample_period):
+            raise ValueError(
+                f"mbil: the rmbil fit in {directory} has sample period {donor.sample_period}, "
+                f"the env {self.model.sample_period}."
+            )
         for part in ("obs_normalizer", "act_normalizer"):
             a, b = getattr(self.model, part).state_dict(), getattr(donor, part).state_dict()
             if any(not th.allclose(a[k], b[k].to(a[k])) for k in a):
@@ -514,9 +512,7 @@ class MBILLearner(RMBILLearner):
         self._policy = self.model.policy
         donor_phase = next(p for p in donor_info["phases"] if p["phase"] == "dynamics")
         return dict(
-            sample_period=dt,
-            rmbil_config=self.model.config.to_dict(),
-            phases=[dataclasses.asdict(r) for r in self.model.history],
+            self._fit_info(),
             dynamics_from=dict(fit=directory, phase=donor_phase),
             reused_seconds=float(donor_phase["seconds"]),
         )
