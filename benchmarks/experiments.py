@@ -1011,7 +1011,9 @@ def run_experiments(
                 f"{env_id}: the dynamics experiment trains on at most {shipped - config.dyn_heldout} demonstrations "
                 f"({config.dyn_heldout} of {shipped} are held out), got {list(dyn_demos)}"
             )
-    open_run(config, list(methods) + (["rmbil"] if "dynamics" in experiments and "rmbil" not in methods else []))
+    # Only the methods the requested experiments use: the dynamics experiment alone needs RMBIL's settings only.
+    used = list(methods) if {"demos", "robustness"} & set(experiments) else []
+    open_run(config, used + (["rmbil"] if "dynamics" in experiments and "rmbil" not in used else []))
     out: dict[str, dict[str, Path]] = {}
     if "demos" in experiments:
         out["demos"] = run_demos(config, envs, methods, n_demos_list, seeds)

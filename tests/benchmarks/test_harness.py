@@ -318,3 +318,16 @@ def test_gail_budget_flags_reach_the_gail_settings() -> None:
     assert settings["gail"]["robust_budgets"] == [100000, 200000]
     assert parsed.gail_robust_budgets == "100000,200000"
     assert "robust_budgets" not in run.method_settings()["gail"]
+
+
+def test_dynamics_experiment_checks_only_rmbil_settings(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    config = _config(tmp_path / "run")
+    experiments.open_run(config, ["gail"])
+    other = _config(tmp_path / "run", method_settings={"gail": dict(total_timesteps=4096)})
+    monkeypatch.setattr(experiments, "run_dynamics", lambda *args: {})
+    # The dynamics experiment does not use GAIL, so GAIL's other settings are no reason to refuse the run ...
+    assert experiments.run_experiments(other, ["dynamics"], ["Hopper-v4"], ["gail"], [1], [0], [1]) == {"dynamics": {}}
+    assert (config.run_dir / "methods" / "rmbil.json").is_file()
+    # ... but the demos sweep does.
+    with pytest.raises(experiments.RunSettingsError, match="gail"):
+        experiments.run_experiments(other, ["demos"], ["Hopper-v4"], ["gail"], [1], [0], [1])
