@@ -2,9 +2,9 @@
 
 Examples::
 
-    python -m benchmarks.run --env Hopper-v4 --methods rmbil,mbil,bc,dart,gail --demos 1,5,10,25,50 --seeds 3 --name hopper
-    python -m benchmarks.run --env Hopper-v4 --experiment robustness --seeds 3 --name hopper   # reuses the 50-demo fits
-    python -m benchmarks.run --env Hopper-v4 --experiment dynamics --seeds 3 --name hopper
+    python -m benchmarks.run --env Hopper-v4 --methods rmbil,mbil,bc,dart,gail --demos 1,5,10,25,50 --seeds 3 --name my_hopper
+    python -m benchmarks.run --env Hopper-v4 --experiment robustness --seeds 3 --name my_hopper   # reuses the 50-demo fits
+    python -m benchmarks.run --env Hopper-v4 --experiment dynamics --seeds 3 --name my_hopper
     python -m benchmarks.run --quick --out-root /tmp/bench        # every method and experiment, tiny budgets (CI)
 
 Results go to ``<out-root>/<name>/`` (default ``benchmarks/results/``). Re-running with the same ``--name`` resumes:
