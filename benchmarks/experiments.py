@@ -282,6 +282,12 @@ def fit_dir(config: HarnessConfig, env_id: str, method: str, n_demos: int, seed:
     return config.run_dir / "fits" / env_tag(env_id) / method / f"n{n_demos}_s{seed}"
 
 
+def _load_fit(directory: Path, env_id: str, method: str) -> tuple[M.Learner, dict]:
+    """A finished fit: its learner, restored with the settings in its ``fit.json``, and that info dict."""
+    info = read_json(directory / "fit.json")
+    return M.get_method(method).load(directory, env_id, info["settings"]), info
+
+
 def ensure_fit(config: HarnessConfig, env_id: str, method: str, n_demos: int, seed: int) -> tuple[M.Learner, dict]:
     """Loads a finished fit, or fits, saves and commits it.
 
@@ -296,8 +302,7 @@ def ensure_fit(config: HarnessConfig, env_id: str, method: str, n_demos: int, se
     """
     final = fit_dir(config, env_id, method, n_demos, seed)
     if (final / "fit.json").exists():
-        info = read_json(final / "fit.json")
-        return M.get_method(method).load(final, env_id, info["settings"]), info
+        return _load_fit(final, env_id, method)
     learner = config.learner(method)
     companion = learner.companion()
     if companion is not None:
@@ -325,8 +330,7 @@ def ensure_fit(config: HarnessConfig, env_id: str, method: str, n_demos: int, se
             # Another process on the same run folder finished this fit first: keep its fit, which cells may use.
             shutil.rmtree(tmp, ignore_errors=True)
             warnings.warn(f"{final} was fitted meanwhile by another process; using that fit.", stacklevel=2)
-            info = read_json(final / "fit.json")
-            return M.get_method(method).load(final, env_id, info["settings"]), info
+            return _load_fit(final, env_id, method)
         os.rename(tmp, final)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
