@@ -144,7 +144,10 @@ def plot_dimensions(arrays: dict[str, np.ndarray], cell: dict[str, Any], path: P
         pad = max(hi - lo, 1e-3)
         ax.set_ylim(lo - pad, hi + pad)  # a diverging prediction leaves the frame instead of flattening the truth
         ax.set_title(f"obs[{d}]", fontsize=9)
+        if d + n_cols >= dims:  # the lowest plot of its column
+            ax.set_xlabel("time (s)", fontsize=8)
         if d == 0:
             ax.legend(fontsize=7)
     fig.suptitle(f"{cell['env_id']}: held-out demo {cell['heldout_indices'][0]}, open loop, seed {cell['seed']}")
+    fig.tight_layout(rect=(0, 0, 1, 0.97))  # keeps each title clear of the tick labels above it, below the suptitle
     _save(fig, path)
