@@ -19,21 +19,27 @@ Example:
 from __future__ import annotations
 
 import abc
+import contextlib
 import copy
 import dataclasses
+import functools
 import json
 import math
 import time
+import types as pytypes
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, ClassVar
+from unittest import mock
 
 import gymnasium as gym
 import numpy as np
 import torch as th
+import tqdm
 from gymnasium import spaces
 from imitation.algorithms import bc
+from imitation.algorithms.adversarial import common as adversarial_common
 from imitation.algorithms.adversarial.gail import GAIL
 from imitation.data import rollout, types
 from imitation.data.wrappers import RolloutInfoWrapper
@@ -724,6 +730,18 @@ def _budget_label(steps: int) -> str:
     return str(steps)
 
 
+def _adversarial_round_bar(enabled: bool) -> contextlib.AbstractContextManager:
+    """Context in which imitation's adversarial ``train`` shows its per-round tqdm bar only if ``enabled``.
+
+    ``AdversarialTrainer.train`` (imitation 1.0.1) always draws ``tqdm.tqdm(..., desc="round")`` and takes no switch
+    for it; this swaps the ``tqdm`` that its module sees for one whose bars are disabled.
+    """
+    if enabled:
+        return contextlib.nullcontext()
+    quiet = pytypes.SimpleNamespace(tqdm=functools.partial(tqdm.tqdm, disable=True))
+    return mock.patch.object(adversarial_common, "tqdm", quiet)
+
+
 class GAILLearner(Learner):
     """GAIL with ``imitation``'s ``adversarial.gail.GAIL`` and an SB3 PPO generator (4 x 320 ELU policy).
 
@@ -850,7 +868,8 @@ class GAILLearner(Learner):
                 )
             )
 
-        trainer.train(n_rounds * round_steps, callback=checkpoint)
+        with _adversarial_round_bar(progress_bar):
+            trainer.train(n_rounds * round_steps, callback=checkpoint)
         venv.close()
         best = max(self._checkpoints, key=lambda c: c["eval_mean"])
         self._best = best["label"]

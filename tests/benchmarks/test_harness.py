@@ -331,3 +331,13 @@ def test_dynamics_experiment_checks_only_rmbil_settings(tmp_path: Path, monkeypa
     # ... but the demos sweep does.
     with pytest.raises(experiments.RunSettingsError, match="gail"):
         experiments.run_experiments(other, ["demos"], ["Hopper-v4"], ["gail"], [1], [0], [1])
+
+
+@pytest.mark.parametrize("progress_bar", [False, True])
+def test_gail_round_bar_follows_progress_bar(progress_bar: bool, capsys: pytest.CaptureFixture[str]) -> None:
+    from benchmarks import run
+
+    gail = M.make_learner("gail", **run.QUICK_METHOD_SETTINGS["gail"])
+    trajs = experiments.load_demos("Hopper-v4", [0], "stochastic", 50)
+    gail.fit(trajs, "Hopper-v4", seed=0, progress_bar=progress_bar)
+    assert ("round:" in capsys.readouterr().err) == progress_bar  # imitation's per-round bar
