@@ -892,16 +892,17 @@ def demos_markdown(rows: list[dict[str, Any]]) -> str:
         "# Demonstrations sweep (paper Fig. 3)\n\n"
         "Normalized return `(R - R_random) / (R_expert - R_random)` with the shipped references (termination honoured), "
         "deterministic policies. `mean +/- std` pools every evaluation episode of every training seed; `seed std` is the "
-        "std of the per-seed means. `gail` is the best of its checkpoints (selected on separate evaluation episodes of "
-        "the training env, whose steps are the `ckpt eval` column). RMBIL variants are one fit evaluated at several "
-        "`K_n`. Costs are means over seeds; `predict` is the median latency of one `predict` on one observation.\n\n"
+        "std of the per-seed means (`-` with one seed). `gail` is the best of its checkpoints (selected on separate "
+        "evaluation episodes of the training env, whose steps are the `ckpt eval` column). RMBIL variants are one fit "
+        "evaluated at several `K_n`. Costs are means over seeds; `predict` is the median latency of one `predict` on one "
+        "observation.\n\n"
     )
     columns: list[tuple[str, Any]] = [
         ("env", "env_id"),
         ("method", "variant"),
         ("demos", "n_demos"),
         ("normalized mean +/- std", lambda r: f"{r['norm_mean']:.3f} +/- {r['norm_std']:.3f}"),
-        ("seed std", lambda r: f"{r['seed_std']:.3f}"),
+        ("seed std", lambda r: f"{r['seed_std']:.3f}" if r["n_seeds"] > 1 else "-"),
         ("return", lambda r: f"{r['raw_mean']:.0f} +/- {r['raw_std']:.0f}"),
         ("seeds x episodes", lambda r: f"{r['n_seeds']} x {r['n_episodes'] // max(r['n_seeds'], 1)}"),
         *_COST_COLUMNS,

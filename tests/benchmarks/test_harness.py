@@ -111,6 +111,8 @@ def test_minimal_run_writes_every_output(bc_run: experiments.HarnessConfig) -> N
     assert len(cell["variants"]["bc"]["returns"]) == 1
     table = (run / "demos" / "table.md").read_text()
     assert "| Hopper-v4 | bc | 1 |" in table and "predict (us)" in table
+    row = next(line for line in table.splitlines() if line.startswith("| Hopper-v4 | bc | 1 |"))
+    assert row.split(" | ")[4] == "-"  # no seed std from one seed
     header = (run / "demos" / "returns.csv").read_text().splitlines()[0]
     assert header.split(",")[-3:] == ["return", "length", "normalized"]
 
@@ -144,6 +146,8 @@ def test_resume_adds_only_missing_cells(bc_run: experiments.HarnessConfig, monke
     assert fitted == [1]
     csv = (bc_run.run_dir / "demos" / "returns.csv").read_text().splitlines()
     assert len(csv) == 1 + 2  # header + one episode of each seed
+    row = next(line for line in (bc_run.run_dir / "demos" / "table.md").read_text().splitlines() if "| bc | 1 |" in line)
+    assert float(row.split(" | ")[4]) >= 0  # two seeds: a seed std
 
 
 def test_resume_refuses_other_settings(bc_run: experiments.HarnessConfig) -> None:
