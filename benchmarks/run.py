@@ -22,10 +22,6 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-# torch imports torch._dynamo (and triton) lazily, at the first optimizer. With MUJOCO_GL=egl, loading triton after
-# `import gymnasium` (whose gymnasium_robotics plugin imports mujoco, which loads EGL) segfaults on this stack (torch
-# 2.15, triton 3.9). Importing it first, before anything imports gymnasium, avoids that.
-import torch._dynamo  # noqa: F401, E402
 
 #: The RMBIL configuration of the harness (``rmbil``, ``mbil`` and the dynamics experiment): a preset of
 #: ``sb3_rmbil.presets.PRESETS`` plus overrides of any field of ``sb3_rmbil.presets.RMBILConfig``. The harness passes

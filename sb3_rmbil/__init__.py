@@ -4,7 +4,8 @@
 Importing the package registers the ``sb3_rmbil/*`` terrain environments with Gymnasium.
 
 Gymnasium imports this package through its ``gymnasium.envs`` entry point at every ``import gymnasium``, so the heavy
-names (torch, SB3, imitation) are loaded lazily, on first access.
+names (torch, SB3, imitation) are loaded lazily, on first access. It also installs the loader fix of
+:mod:`sb3_rmbil._triton_guard`, so that training after ``MUJOCO_GL=egl`` rendering does not segfault.
 """
 
 from __future__ import annotations
@@ -12,8 +13,12 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from sb3_rmbil.envs import register_envs
-from sb3_rmbil.version import __version__
+from sb3_rmbil import _triton_guard
+
+_triton_guard.install()  # before anything can load triton: headless MuJoCo (EGL) + training in one process
+
+from sb3_rmbil.envs import register_envs  # noqa: E402
+from sb3_rmbil.version import __version__  # noqa: E402
 
 register_envs()
 
