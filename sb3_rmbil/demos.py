@@ -27,16 +27,19 @@ from typing import Any
 import numpy as np
 from imitation.data.types import TrajectoryWithRew
 
+from sb3_rmbil.registry import Registry
+
 DEMOS_DIR = Path(__file__).resolve().parent / "data" / "demos"
 """Folder holding the shipped demonstrations and reference returns."""
 
-KINDS: tuple[str, ...] = ("stochastic", "deterministic")
+KINDS: Registry[str] = Registry(
+    "demonstration kind",
+    {"stochastic": "actions sampled from the expert's Gaussian", "deterministic": "the expert's mean actions"},
+)
 """Valid demonstration kinds."""
 
-TERMINATIONS: tuple[str, ...] = ("honoured", "ignored")
-"""Valid ``termination`` arguments of :func:`normalize_return`."""
-
-_TERMINATION_KEYS = {"honoured": "terminate", "ignored": "ignore_termination"}
+TERMINATIONS: Registry[str] = Registry("termination", {"honoured": "terminate", "ignored": "ignore_termination"})
+"""Valid ``termination`` arguments of :func:`normalize_return`, with the key of their reference returns."""
 
 EPISODE_LENGTH = 1000
 
@@ -95,8 +98,7 @@ def load_arrays(env_id: str, kind: str = "stochastic") -> dict[str, np.ndarray]:
         ValueError: Unknown env or kind.
     """
     _check_env(env_id)
-    if kind not in KINDS:
-        raise ValueError(f"Unknown demonstration kind {kind!r}; valid kinds: {list(KINDS)}")
+    KINDS.check(kind)
     with np.load(DEMOS[env_id][kind], allow_pickle=False) as data:
         return {k: data[k] for k in data.files}
 
@@ -170,9 +172,7 @@ def normalize_return(env_id: str, R: float | np.ndarray, termination: str = "hon
     Raises:
         ValueError: Unknown env or termination.
     """
-    if termination not in _TERMINATION_KEYS:
-        raise ValueError(f"Unknown termination {termination!r}; valid: {list(TERMINATIONS)}")
-    key = _TERMINATION_KEYS[termination]
+    key = TERMINATIONS.get(termination)
     ref = reference_returns(env_id)["returns"]
     r_exp, r_rand = ref["expert"][key]["mean"], ref["random"][key]["mean"]
     out = (np.asarray(R, dtype=np.float64) - r_rand) / (r_exp - r_rand)

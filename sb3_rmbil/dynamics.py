@@ -22,6 +22,7 @@ import torchdiffeq
 from torch import nn
 
 from sb3_rmbil.networks import mlp
+from sb3_rmbil.registry import Registry
 
 
 @dataclass(frozen=True)
@@ -37,19 +38,23 @@ class SolverSpec:
 
 #: Registry of ODE solvers by torchdiffeq method name. torchdiffeq 0.2.5 has no ``"adams"`` (the paper's adaptive
 #: Adams method): ``"dopri5"`` is the adaptive stand-in of the ``"paper"`` preset.
-SOLVERS: dict[str, SolverSpec] = {
-    "euler": SolverSpec(adaptive=False),
-    "midpoint": SolverSpec(adaptive=False),
-    "heun3": SolverSpec(adaptive=False),
-    "rk4": SolverSpec(adaptive=False),
-    "explicit_adams": SolverSpec(adaptive=False),
-    "implicit_adams": SolverSpec(adaptive=False),
-    "dopri5": SolverSpec(adaptive=True),
-    "dopri8": SolverSpec(adaptive=True),
-    "bosh3": SolverSpec(adaptive=True),
-    "fehlberg2": SolverSpec(adaptive=True),
-    "adaptive_heun": SolverSpec(adaptive=True),
-}
+SOLVERS: Registry[SolverSpec] = Registry(
+    "ODE solver",
+    {
+        "euler": SolverSpec(adaptive=False),
+        "midpoint": SolverSpec(adaptive=False),
+        "heun3": SolverSpec(adaptive=False),
+        "rk4": SolverSpec(adaptive=False),
+        "explicit_adams": SolverSpec(adaptive=False),
+        "implicit_adams": SolverSpec(adaptive=False),
+        "dopri5": SolverSpec(adaptive=True),
+        "dopri8": SolverSpec(adaptive=True),
+        "bosh3": SolverSpec(adaptive=True),
+        "fehlberg2": SolverSpec(adaptive=True),
+        "adaptive_heun": SolverSpec(adaptive=True),
+    },
+    hints={"adams": "torchdiffeq 0.2.5 has no 'adams': use 'dopri5' (adaptive) or 'explicit_adams' (fixed grid)."},
+)
 
 
 def get_solver(name: str) -> SolverSpec:
@@ -58,13 +63,7 @@ def get_solver(name: str) -> SolverSpec:
     Raises:
         ValueError: If ``name`` is not a registered solver.
     """
-    try:
-        return SOLVERS[name]
-    except KeyError:
-        hint = " torchdiffeq 0.2.5 has no 'adams': use 'dopri5' (adaptive) or 'explicit_adams' (fixed grid)." * (
-            name == "adams"
-        )
-        raise ValueError(f"Unknown ODE solver {name!r}; valid names are {sorted(SOLVERS)}.{hint}") from None
+    return SOLVERS.get(name)
 
 
 class _MLPField(nn.Module):
@@ -96,7 +95,9 @@ class _InputAffineField(nn.Module):
 
 
 #: Registry of vector-field structures.
-DYNAMICS_STRUCTURES: dict[str, type[nn.Module]] = {"mlp": _MLPField, "input_affine": _InputAffineField}
+DYNAMICS_STRUCTURES: Registry[type[nn.Module]] = Registry(
+    "dynamics structure", {"mlp": _MLPField, "input_affine": _InputAffineField}
+)
 
 
 class _ZOHField(nn.Module):
@@ -169,13 +170,12 @@ class ActuatedNeuralODE(nn.Module):
     ) -> None:
         super().__init__()
         self.solver_spec = get_solver(solver)
-        if structure not in DYNAMICS_STRUCTURES:
-            raise ValueError(f"Unknown dynamics structure {structure!r}; valid names are {sorted(DYNAMICS_STRUCTURES)}.")
+        field_class = DYNAMICS_STRUCTURES.get(structure)
         if substeps < 1:
             raise ValueError(f"substeps must be >= 1, got {substeps}.")
         self.state_dim, self.action_dim = state_dim, action_dim
         self.solver, self.rtol, self.atol, self.substeps, self.adjoint = solver, rtol, atol, substeps, adjoint
-        self.field = DYNAMICS_STRUCTURES[structure](state_dim, action_dim, hidden, activation)
+        self.field = field_class(state_dim, action_dim, hidden, activation)
         self._zoh = _ZOHField(self.field)
         self._zoh_aug = _ZOHAugmentedField(self.field, state_dim)
 

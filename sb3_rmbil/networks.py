@@ -6,15 +6,20 @@ from collections.abc import Sequence
 
 from torch import nn
 
+from sb3_rmbil.registry import Registry
+
 #: Registry of hidden-layer activations, looked up by name. The paper uses ELU throughout (appendix C.2): smooth
 #: activations keep the ODE's vector field differentiable, which the adjoint method and adaptive solvers rely on.
-ACTIVATIONS: dict[str, type[nn.Module]] = {
-    "elu": nn.ELU,
-    "tanh": nn.Tanh,
-    "softplus": nn.Softplus,
-    "silu": nn.SiLU,
-    "relu": nn.ReLU,
-}
+ACTIVATIONS: Registry[type[nn.Module]] = Registry(
+    "activation",
+    {
+        "elu": nn.ELU,
+        "tanh": nn.Tanh,
+        "softplus": nn.Softplus,
+        "silu": nn.SiLU,
+        "relu": nn.ReLU,
+    },
+)
 
 
 def get_activation(name: str) -> type[nn.Module]:
@@ -23,10 +28,7 @@ def get_activation(name: str) -> type[nn.Module]:
     Raises:
         ValueError: If ``name`` is not in :data:`ACTIVATIONS`.
     """
-    try:
-        return ACTIVATIONS[name]
-    except KeyError:
-        raise ValueError(f"Unknown activation {name!r}; valid names are {sorted(ACTIVATIONS)}.") from None
+    return ACTIVATIONS.get(name)
 
 
 def mlp(

@@ -22,10 +22,20 @@ from __future__ import annotations
 
 import torch
 
+from sb3_rmbil.registry import Registry
+
 #: Registry of noise-injection modes: the steps of a window at which the internal state is perturbed.
-NOISE_MODES: tuple[str, ...] = ("every_step", "initial")
+NOISE_MODES: Registry[str] = Registry(
+    "noise mode", {"every_step": "every step of the window", "initial": "the window's first state only"}
+)
 #: Registry of noise targets: what the perturbation applies to.
-NOISE_TARGETS: tuple[str, ...] = ("state", "observation")
+NOISE_TARGETS: Registry[str] = Registry(
+    "noise target",
+    {
+        "state": "the model integrates from the perturbed state",
+        "observation": "only the controller sees the perturbed state",
+    },
+)
 
 
 class StateNoiseInjection:
@@ -48,10 +58,8 @@ class StateNoiseInjection:
         target: str = "state",
         generator: torch.Generator | None = None,
     ) -> None:
-        if mode not in NOISE_MODES:
-            raise ValueError(f"Unknown noise mode {mode!r}; valid modes are {list(NOISE_MODES)}.")
-        if target not in NOISE_TARGETS:
-            raise ValueError(f"Unknown noise target {target!r}; valid targets are {list(NOISE_TARGETS)}.")
+        NOISE_MODES.check(mode)
+        NOISE_TARGETS.check(target)
         if torch.any(torch.as_tensor(sigma_x) < 0):
             raise ValueError(f"sigma_x must be >= 0, got {sigma_x}.")
         self.sigma_x, self.mode, self.target, self.generator = sigma_x, mode, target, generator

@@ -11,9 +11,10 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from sb3_rmbil.dynamics import DYNAMICS_STRUCTURES, get_solver
-from sb3_rmbil.networks import get_activation
+from sb3_rmbil.dynamics import DYNAMICS_STRUCTURES, SOLVERS
+from sb3_rmbil.networks import ACTIVATIONS
 from sb3_rmbil.noise_injection import NOISE_MODES, NOISE_TARGETS
+from sb3_rmbil.registry import Registry
 
 
 @dataclass(frozen=True)
@@ -108,16 +109,11 @@ class RMBILConfig:
     max_grad_norm: float | None = 10.0
 
     def __post_init__(self) -> None:
-        get_solver(self.solver)
-        get_activation(self.activation)
-        if self.dynamics_structure not in DYNAMICS_STRUCTURES:
-            raise ValueError(
-                f"Unknown dynamics_structure {self.dynamics_structure!r}; valid names are {sorted(DYNAMICS_STRUCTURES)}."
-            )
-        if self.noise_mode not in NOISE_MODES:
-            raise ValueError(f"Unknown noise_mode {self.noise_mode!r}; valid modes are {list(NOISE_MODES)}.")
-        if self.noise_target not in NOISE_TARGETS:
-            raise ValueError(f"Unknown noise_target {self.noise_target!r}; valid targets are {list(NOISE_TARGETS)}.")
+        SOLVERS.check(self.solver)
+        ACTIVATIONS.check(self.activation)
+        DYNAMICS_STRUCTURES.check(self.dynamics_structure)
+        NOISE_MODES.check(self.noise_mode)
+        NOISE_TARGETS.check(self.noise_target)
         if self.gain <= 0:
             raise ValueError(f"gain (K_n) must be > 0, got {self.gain}; the paper trains with 0.1.")
         if self.horizon < 1:
@@ -144,74 +140,77 @@ class RMBILConfig:
 
 
 #: Named presets: each is a set of overrides of :class:`RMBILConfig`'s defaults.
-PRESETS: dict[str, dict[str, Any]] = {
-    # Table 3 of the appendix, exactly. torchdiffeq 0.2.5 has no adaptive "adams"; dopri5 is the adaptive stand-in.
-    "paper": dict(
-        dynamics_hidden=(800, 800),
-        controller_hidden=(320, 320),
-        generator_hidden=(320, 320),
-        activation="elu",
-        latent_dim=8,
-        solver="dopri5",
-        rtol=1e-4,
-        atol=1e-4,
-        horizon=10,
-        batch_size=2048,
-        dynamics_lr=1e-2,
-        controller_lr=1e-3,
-        generator_lr=1e-3,
-        lr_decay=0.5,
-        lr_decay_every=100,
-        dynamics_epochs=400,
-        controller_epochs=180,
-        robust_epochs=220,
-        generator_epochs=1000,
-        dynamics_tol=1e-4,
-        controller_tol=1e-4,
-        robust_tol=1e-4,
-        sigma_x=0.25,
-        noise_mode="every_step",
-        gain=0.1,
-    ),
-    # Sized for 2 CPU cores by measurement on Hopper-v4 (README, "Making RMBIL imitate on Hopper"): a 256-wide RK4
-    # model, epochs of a fixed 20480 windows, and the auxiliary action-consistency term (beyond the paper).
-    "default": dict(
-        dynamics_hidden=(256, 256),
-        solver="rk4",
-        horizon=10,
-        batch_size=512,
-        dynamics_lr=1e-3,
-        windows_per_epoch=20480,
-        dynamics_epochs=60,
-        controller_epochs=25,
-        robust_epochs=15,
-        generator_epochs=40,
-        lr_decay_every=20,
-        action_consistency=1.0,
-        sigma_x=0.01,
-        noise_mode="every_step",
-        gain=0.1,
-    ),
-    # Seconds-long fits for tests and smoke runs.
-    "tiny": dict(
-        dynamics_hidden=(64, 64),
-        controller_hidden=(64, 64),
-        generator_hidden=(64, 64),
-        latent_dim=2,
-        horizon=5,
-        batch_size=256,
-        dynamics_lr=3e-3,
-        controller_lr=3e-3,
-        generator_lr=3e-3,
-        dynamics_epochs=20,
-        controller_epochs=10,
-        robust_epochs=5,
-        generator_epochs=10,
-        lr_decay_every=10,
-        sigma_x=0.05,
-        noise_mode="initial",
-    ),
-}
+PRESETS: Registry[dict[str, Any]] = Registry(
+    "preset",
+    {
+        # Table 3 of the appendix, exactly. torchdiffeq 0.2.5 has no adaptive "adams"; dopri5 is the adaptive stand-in.
+        "paper": dict(
+            dynamics_hidden=(800, 800),
+            controller_hidden=(320, 320),
+            generator_hidden=(320, 320),
+            activation="elu",
+            latent_dim=8,
+            solver="dopri5",
+            rtol=1e-4,
+            atol=1e-4,
+            horizon=10,
+            batch_size=2048,
+            dynamics_lr=1e-2,
+            controller_lr=1e-3,
+            generator_lr=1e-3,
+            lr_decay=0.5,
+            lr_decay_every=100,
+            dynamics_epochs=400,
+            controller_epochs=180,
+            robust_epochs=220,
+            generator_epochs=1000,
+            dynamics_tol=1e-4,
+            controller_tol=1e-4,
+            robust_tol=1e-4,
+            sigma_x=0.25,
+            noise_mode="every_step",
+            gain=0.1,
+        ),
+        # Sized for 2 CPU cores by measurement on Hopper-v4 (README, "Making RMBIL imitate on Hopper"): a 256-wide RK4
+        # model, epochs of a fixed 20480 windows, and the auxiliary action-consistency term (beyond the paper).
+        "default": dict(
+            dynamics_hidden=(256, 256),
+            solver="rk4",
+            horizon=10,
+            batch_size=512,
+            dynamics_lr=1e-3,
+            windows_per_epoch=20480,
+            dynamics_epochs=60,
+            controller_epochs=25,
+            robust_epochs=15,
+            generator_epochs=40,
+            lr_decay_every=20,
+            action_consistency=1.0,
+            sigma_x=0.01,
+            noise_mode="every_step",
+            gain=0.1,
+        ),
+        # Seconds-long fits for tests and smoke runs.
+        "tiny": dict(
+            dynamics_hidden=(64, 64),
+            controller_hidden=(64, 64),
+            generator_hidden=(64, 64),
+            latent_dim=2,
+            horizon=5,
+            batch_size=256,
+            dynamics_lr=3e-3,
+            controller_lr=3e-3,
+            generator_lr=3e-3,
+            dynamics_epochs=20,
+            controller_epochs=10,
+            robust_epochs=5,
+            generator_epochs=10,
+            lr_decay_every=10,
+            sigma_x=0.05,
+            noise_mode="initial",
+        ),
+    },
+)
 
 
 def make_config(preset: str = "default", **overrides: Any) -> RMBILConfig:
@@ -221,10 +220,9 @@ def make_config(preset: str = "default", **overrides: Any) -> RMBILConfig:
         ValueError: For an unknown preset name.
         TypeError: For an override that is not a field of :class:`RMBILConfig`.
     """
-    if preset not in PRESETS:
-        raise ValueError(f"Unknown preset {preset!r}; valid presets are {sorted(PRESETS)}.")
+    base = PRESETS.get(preset)
     fields = {f.name for f in dataclasses.fields(RMBILConfig)}
     unknown = sorted(set(overrides) - fields)
     if unknown:
         raise TypeError(f"Unknown RMBIL hyperparameter(s) {unknown}; valid names are {sorted(fields)}.")
-    return RMBILConfig(**{**PRESETS[preset], **overrides})
+    return RMBILConfig(**{**base, **overrides})

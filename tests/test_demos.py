@@ -60,7 +60,7 @@ def test_default_kind_is_stochastic() -> None:
 def test_errors() -> None:
     with pytest.raises(ValueError, match=r"only 50 shipped episodes for Hopper-v4.*regenerate"):
         demos.load("Hopper-v4", n_episodes=51)
-    with pytest.raises(ValueError, match=r"stochastic.*deterministic"):
+    with pytest.raises(ValueError, match=r"Unknown demonstration kind .*deterministic.*stochastic"):
         demos.load("Hopper-v4", kind="noisy")
     with pytest.raises(ValueError, match="Hopper-v4"):
         demos.load("NoSuchEnv-v0")

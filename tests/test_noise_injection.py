@@ -55,7 +55,7 @@ def test_modes_and_zero_sigma() -> None:
 def test_bad_noise_settings_raise() -> None:
     with pytest.raises(ValueError, match="sigma_x"):
         StateNoiseInjection(-0.1)
-    with pytest.raises(ValueError, match="valid modes"):
+    with pytest.raises(ValueError, match="Unknown noise mode .*valid names are"):
         StateNoiseInjection(0.1, mode="sometimes")
-    with pytest.raises(ValueError, match="valid targets"):
+    with pytest.raises(ValueError, match="Unknown noise target .*valid names are"):
         StateNoiseInjection(0.1, target="weights")

@@ -21,7 +21,7 @@ def test_paper_preset_is_table_3() -> None:
 
 def test_overrides_and_errors() -> None:
     assert make_config("default", horizon=4).horizon == 4
-    with pytest.raises(ValueError, match="valid presets"):
+    with pytest.raises(ValueError, match="Unknown preset .*valid names are"):
         make_config("fastest")
     with pytest.raises(TypeError, match="horizon"):
         make_config("default", horizn=4)

@@ -237,7 +237,7 @@ def test_non_finite_demonstrations_raise(where: str, value: float) -> None:
 
 
 def test_unknown_names_and_bad_gain_raise() -> None:
-    with pytest.raises(ValueError, match="valid presets"):
+    with pytest.raises(ValueError, match="Unknown preset .*valid names are"):
         RMBIL([_traj()], preset="huge")
     with pytest.raises(ValueError, match="valid names"):
         RMBIL([_traj()], **{**FAST, "solver": "rk5"})

@@ -52,6 +52,8 @@ from gymnasium import utils
 from gymnasium.envs.mujoco.hopper_v4 import HopperEnv
 from gymnasium.envs.mujoco.walker2d_v4 import Walker2dEnv
 
+from sb3_rmbil.registry import Registry
+
 __all__ = [
     "BASE_ENVS",
     "TERRAINS",
@@ -63,11 +65,14 @@ __all__ = [
     "make_terrain_env",
 ]
 
-TERRAINS: dict[str, str] = {
-    "flat": "the unmodified base floor (control)",
-    "uneven": "contiguous boxes of fixed span along x with random heights (paper's UnevenEnv)",
-    "slope": "flat patch, then a floor tilted by slope_deg degrees, uphill in +x (paper's SlopeEnv)",
-}
+TERRAINS: Registry[str] = Registry(
+    "terrain",
+    {
+        "flat": "the unmodified base floor (control)",
+        "uneven": "contiguous boxes of fixed span along x with random heights (paper's UnevenEnv)",
+        "slope": "flat patch, then a floor tilted by slope_deg degrees, uphill in +x (paper's SlopeEnv)",
+    },
+)
 """Terrain kinds accepted by the ``terrain`` argument."""
 
 DEFAULT_HEIGHT_RANGE: tuple[float, float] = (0.0, 0.02)
@@ -109,8 +114,7 @@ class TerrainLayout:
     half_width: float = 1.0
 
     def __post_init__(self) -> None:
-        if self.terrain not in TERRAINS:
-            raise ValueError(f"Unknown terrain {self.terrain!r}; valid names: {', '.join(TERRAINS)}")
+        TERRAINS.check(self.terrain)
         if not (math.isfinite(self.span) and self.span > 0):
             raise ValueError(f"span must be a finite length > 0 m, got {self.span!r}")
         low, high = self.height_range
@@ -313,8 +317,7 @@ class TerrainEnvMixin:
         default_camera_config: dict[str, Any] | None = None,
         **kwargs: Any,
     ) -> None:
-        if terrain not in TERRAINS:
-            raise ValueError(f"Unknown terrain {terrain!r}; valid names: {', '.join(TERRAINS)}")
+        TERRAINS.check(terrain)
         for name, value, owner in (
             ("span", span, "uneven"),
             ("height_range", height_range, "uneven"),
@@ -462,7 +465,7 @@ class Walker2dTerrainEnv(TerrainEnvMixin, Walker2dEnv):
     default_span = 2.0
 
 
-BASE_ENVS: dict[str, type[TerrainEnvMixin]] = {"Hopper": HopperTerrainEnv, "Walker2d": Walker2dTerrainEnv}
+BASE_ENVS: Registry[type[TerrainEnvMixin]] = Registry("base env", {"Hopper": HopperTerrainEnv, "Walker2d": Walker2dTerrainEnv})
 """Base envs (Gymnasium v4) that accept a terrain, by name."""
 
 
@@ -480,9 +483,7 @@ def make_terrain_env(base_env: str = "Hopper", terrain: str = "uneven", **kwargs
     Raises:
         ValueError: For an unknown base env or terrain, or a geometry argument out of range.
     """
-    if base_env not in BASE_ENVS:
-        raise ValueError(f"Unknown base_env {base_env!r}; valid names: {', '.join(BASE_ENVS)}")
-    return BASE_ENVS[base_env](terrain=terrain, **kwargs)  # type: ignore[return-value]
+    return BASE_ENVS.get(base_env)(terrain=terrain, **kwargs)  # type: ignore[return-value]
 
 
 class IgnoreTermination(gym.Wrapper):

@@ -375,8 +375,8 @@ def test_pickle_round_trip_keeps_the_terrain_arguments() -> None:
         ({"terrain": "uneven", "terrain_length": 0.0}, r"terrain_length"),
         ({"terrain": "uneven", "slope_deg": 1.0}, r"slope_deg only applies to terrain='slope'"),
         ({"terrain": "slope", "span": 1.0}, r"span only applies to terrain='uneven'"),
-        ({"terrain": "stairs"}, r"valid names: flat, uneven, slope"),
-        ({"base_env": "Ant", "terrain": "uneven"}, r"valid names: Hopper, Walker2d"),
+        ({"terrain": "stairs"}, r"Unknown terrain .*valid names are \[.flat., .slope., .uneven.\]"),
+        ({"base_env": "Ant", "terrain": "uneven"}, r"Unknown base env .*valid names are \[.Hopper., .Walker2d.\]"),
     ],
 )
 def test_bad_input_raises_value_error(kwargs: dict, match: str) -> None:
@@ -385,7 +385,7 @@ def test_bad_input_raises_value_error(kwargs: dict, match: str) -> None:
 
 
 def test_bad_input_through_gym_make() -> None:
-    with pytest.raises(ValueError, match=r"valid names: Hopper, Walker2d"):
+    with pytest.raises(ValueError, match=r"Unknown base env .*valid names are \[.Hopper., .Walker2d.\]"):
         gym.make("sb3_rmbil/HopperUneven-v0", base_env="Humanoid")
     with pytest.raises(ValueError, match=r"\(-45, 45\) degrees"):
         gym.make("sb3_rmbil/Walker2dSlope05-v0", slope_deg=90.0)
