@@ -22,7 +22,6 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-
 #: The RMBIL configuration of the harness (``rmbil``, ``mbil`` and the dynamics experiment): a preset of
 #: ``sb3_rmbil.presets.PRESETS`` plus overrides of any field of ``sb3_rmbil.presets.RMBILConfig``. The harness passes
 #: ``sample_period=env.unwrapped.dt`` and the env's observation/action spaces itself. Changing it changes the
@@ -141,8 +140,9 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, Path]]:
     args = build_parser().parse_args(argv)
     import torch
 
-    from benchmarks import experiments as X
     from benchmarks import methods as M
+    from benchmarks.experiments import EXPERIMENTS, run_experiments
+    from benchmarks.harness.config import HarnessConfig, RunSettingsError, UsageError
 
     warnings.filterwarnings("ignore", message="Converting a tensor with requires_grad=True to a scalar")
     torch.set_num_threads(max(1, args.threads))
@@ -152,7 +152,7 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, Path]]:
     except ValueError as err:
         raise SystemExit(f"error: {err}") from None
     experiments = (args.experiment or ("all" if quick else "demos")).split(",")
-    experiments = list(X.EXPERIMENTS) if experiments == ["all"] else [e.strip() for e in experiments]
+    experiments = list(EXPERIMENTS) if experiments == ["all"] else [e.strip() for e in experiments]
     envs = [e.strip() for e in args.env.split(",") if e.strip()]
     n_demos = _ints(args.demos) if args.demos else ([1] if quick else [1, 5, 10, 25, 50])
     seeds = list(range(args.seeds if args.seeds is not None else (1 if quick else 3)))
@@ -162,7 +162,7 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, Path]]:
     for key in ("eval_episodes", "robust_episodes", "robust_demos", "dyn_heldout"):
         if getattr(args, key) is not None:
             harness[key] = getattr(args, key)
-    config = X.HarnessConfig(
+    config = HarnessConfig(
         run_dir=(args.out_root or DEFAULT_RESULTS) / name,
         method_settings=method_settings(
             quick,
@@ -177,8 +177,8 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, Path]]:
     print(f"run folder: {config.run_dir}")
     start = time.perf_counter()
     try:
-        out = X.run_experiments(config, experiments, envs, methods, n_demos, seeds, dyn_demos)
-    except (X.UsageError, X.RunSettingsError) as err:
+        out = run_experiments(config, experiments, envs, methods, n_demos, seeds, dyn_demos)
+    except (UsageError, RunSettingsError) as err:
         raise SystemExit(f"error: {err}") from None
     for experiment, paths in out.items():
         for kind, path in paths.items():

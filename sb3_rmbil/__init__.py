@@ -25,12 +25,13 @@ register_envs()
 #: Public names and the module that defines each.
 _LAZY = {
     "RMBIL": "sb3_rmbil.rmbil",
-    "PhaseResult": "sb3_rmbil.rmbil",
+    "PhaseResult": "sb3_rmbil.training",
     "RMBILPolicy": "sb3_rmbil.policies",
     "RMBILConfig": "sb3_rmbil.presets",
     "PRESETS": "sb3_rmbil.presets",
     "demos": "sb3_rmbil.demos",
     "experts": "sb3_rmbil.experts",
+    "diagnostics": "sb3_rmbil.diagnostics",
 }
 
 __all__ = ["__version__", "register_envs", *_LAZY]

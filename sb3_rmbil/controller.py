@@ -22,30 +22,51 @@ from sb3_rmbil.noise_injection import StateNoiseInjection
 class NDIController(nn.Module):
     """The tracking policy ``pi_phi(nu, x)`` on normalized states and actions.
 
-    The virtual input ``nu`` is divided by a fixed per-dimension scale (a buffer, set from the demonstrations with the
-    training gain) before it enters the network. This is plain input normalization: it keeps the network well
-    conditioned for small gains such as the paper's ``K_n = 0.1``, and it is linear, so a larger ``K_n`` at inference
-    still means a proportionally larger ``nu``.
+    The virtual input ``nu`` is divided by ``train_gain * step_scale`` before it enters the network: ``step_scale`` is
+    the per-dimension spread of one demonstrated step (a buffer, set from the demonstrations), ``train_gain`` the
+    ``K_n`` of training (``RMBILConfig.gain``, which is its only source). This is plain input normalization: it keeps
+    the network well conditioned for small gains such as the paper's ``K_n = 0.1``, and it is linear, so a larger
+    ``K_n`` at inference still means a proportionally larger ``nu``.
 
     Args:
         state_dim: Size of the state.
         action_dim: Size of the action.
         hidden: Width of each hidden layer (paper: two layers of 320).
         activation: Hidden activation name (paper: ``"elu"``).
+        train_gain: ``K_n`` of training.
     """
 
-    def __init__(self, state_dim: int, action_dim: int, hidden: Sequence[int] = (320, 320), activation: str = "elu") -> None:
+    def __init__(
+        self,
+        state_dim: int,
+        action_dim: int,
+        hidden: Sequence[int] = (320, 320),
+        activation: str = "elu",
+        train_gain: float = 0.1,
+    ) -> None:
         super().__init__()
         self.net = mlp(2 * state_dim, action_dim, hidden, activation)
-        self.register_buffer("nu_scale", torch.ones(state_dim))
+        self.train_gain = float(train_gain)
+        self.register_buffer("step_scale", torch.ones(state_dim))
 
     def forward(self, nu: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         """``pi_phi(nu, x)``: the normalized action."""
-        return self.net(torch.cat([nu / self.nu_scale, x], dim=-1))
+        return self.net(torch.cat([nu / (self.train_gain * self.step_scale), x], dim=-1))
 
     def track(self, x: torch.Tensor, x_ref: torch.Tensor, gain: torch.Tensor | float) -> torch.Tensor:
         """The action that tracks ``x_ref`` from ``x`` with the linear outer loop ``nu = K_n (x_r - x)`` (Eq. (5))."""
         return self(gain * (x_ref - x), x)
+
+
+def implied_action_mse(
+    controller: NDIController, x: torch.Tensor, x_next: torch.Tensor, u: torch.Tensor, gain: torch.Tensor | float
+) -> torch.Tensor:
+    """Mean squared error of ``pi_phi(K_n (x_{t+1} - x_t), x_t)`` against the expert's ``u_t`` (normalized units).
+
+    On the expert's own states, tracking the expert's next state, Proposition 3.1 says the controller should act as
+    the expert did when the model is right. It is the action-consistency term of the loss and a diagnostic of a fit.
+    """
+    return torch.mean((controller.track(x, x_next, gain) - u) ** 2)
 
 
 def closed_loop_rollout(

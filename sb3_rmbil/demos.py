@@ -15,7 +15,7 @@ Each ``.npz`` (written with ``np.savez_compressed``, read with ``allow_pickle=Fa
 Why two kinds: with deterministic demonstrations the action is a function of the state, so a dynamics model learned
 from them cannot tell what an action does on its own; the stochastic ones excite the dynamics.
 
-Regenerate (bit for bit) with ``python -m benchmarks.make_demos --env Hopper-v4`` (``--check`` compares instead).
+Regenerate (bit for bit) with ``python -m benchmarks.experts.make_demos --env Hopper-v4`` (``--check`` compares instead).
 """
 
 from __future__ import annotations
@@ -129,9 +129,10 @@ def load(env_id: str, n_episodes: int | None = 10, kind: str = "stochastic") -> 
         raise ValueError(f"n_episodes must be >= 0 or None, got {n_episodes}")
     if n_episodes > n_shipped:
         raise ValueError(
-            f"Asked for {n_episodes} episodes but there are only {n_shipped} shipped episodes for {env_id} ({kind}); "
-            f"regenerate more with `python -m benchmarks.make_demos --env {env_id} --n-episodes {n_episodes} "
-            f"--out <dir>` and load them from <dir>"
+            f"Asked for {n_episodes} episodes but there are only {n_shipped} shipped episodes for {env_id} ({kind}): "
+            f"pass n_episodes <= {n_shipped}. To make more, roll out sb3_rmbil.experts.load({env_id!r}) with "
+            "imitation.data.rollout.rollout (the generator of the shipped files is benchmarks/experts/make_demos.py "
+            "in the source repository)."
         )
     return [
         TrajectoryWithRew(obs=arrays["obs"][i], acts=arrays["acts"][i], infos=None, terminal=True, rews=arrays["rews"][i])

@@ -11,7 +11,8 @@ Three measurements, all on held-out demonstrations (none needs training interact
   evaluation-time check; it is the measurement behind ``NOTES.md``'s finding that expert-only deterministic data
   leaves the action's effect unidentified (R^2 0.31 against 0.88 on stochastic demonstrations).
 
-:meth:`sb3_rmbil.rmbil.RMBIL.diagnose` runs all of them and records them under ``rmbil/diagnostics/...``.
+:func:`diagnose` runs all of them and records them under ``rmbil/diagnostics/...``. This module reads a fitted model;
+the trainer does not import it.
 """
 
 from __future__ import annotations
@@ -23,6 +24,9 @@ import gymnasium as gym
 import numpy as np
 import torch
 from imitation.data import types
+
+from sb3_rmbil.controller import implied_action_mse
+from sb3_rmbil.dataset import validate_demonstrations
 
 if TYPE_CHECKING:  # pragma: no cover
     from sb3_rmbil.rmbil import RMBIL
@@ -40,7 +44,7 @@ def implied_action_error(model: RMBIL, trajs: Sequence[types.Trajectory]) -> flo
     """Normalized MSE between ``pi_phi(K_n (x_{t+1} - x_t), x_t)`` (training gain) and the expert's ``u_t``."""
     states, actions = _normalized(model, trajs)
     x, x_next, u = torch.cat([s[:-1] for s in states]), torch.cat([s[1:] for s in states]), torch.cat(actions)
-    return torch.mean((model.controller.track(x, x_next, model.config.gain) - u) ** 2).item()
+    return implied_action_mse(model.controller, x, x_next, u, model.config.gain).item()
 
 
 @torch.no_grad()
@@ -128,3 +132,36 @@ def input_sensitivity(
         "true_effect_rms": torch.sqrt(torch.mean(d_true**2)).item(),
         "one_step_rms": torch.sqrt(torch.mean((pred_u - true_u) ** 2)).item(),
     }
+
+
+def diagnose(
+    model: RMBIL,
+    trajectories: Sequence[types.Trajectory],
+    env: gym.Env | None = None,
+    open_loop_steps: Sequence[int] = (1, 10, 50),
+) -> dict[str, float]:
+    """Measures a fit on held-out demonstrations and records it under ``rmbil/diagnostics/...`` of its logger.
+
+    Args:
+        model: A fitted RMBIL.
+        trajectories: Held-out demonstrations (not the training ones, for an honest figure).
+        env: The env they came from; enables the input-sensitivity check (it sets MuJoCo states, and is not
+            training interaction).
+        open_loop_steps: Steps at which the open-loop state error is reported.
+
+    Returns:
+        The measurements: implied action MSE, open-loop MSE per step, and with ``env`` the input-sensitivity
+        R^2 and cosine.
+
+    Raises:
+        ValueError: For demonstrations shorter than ``max(open_loop_steps) + 1`` steps or of other spaces.
+    """
+    trajs, _, _ = validate_demonstrations(trajectories, max(open_loop_steps) + 1, model.observation_space, model.action_space)
+    out = {"implied_action_mse": implied_action_error(model, trajs)}
+    for step, err in open_loop_error(model, trajs, open_loop_steps).items():
+        out[f"open_loop_mse_{step}"] = err
+    if env is not None:
+        for key, value in input_sensitivity(model, env, trajs).items():
+            out[f"input_sensitivity_{key}"] = value
+    model.log_metrics({f"rmbil/diagnostics/{key}": value for key, value in out.items()})
+    return out

@@ -18,6 +18,7 @@ ACTIVATIONS: Registry[type[nn.Module]] = Registry(
         "softplus": nn.Softplus,
         "silu": nn.SiLU,
         "relu": nn.ReLU,
+        "leakyrelu": nn.LeakyReLU,
     },
 )
 

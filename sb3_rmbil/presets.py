@@ -139,6 +139,40 @@ class RMBILConfig:
         return dataclasses.asdict(self)
 
 
+#: Fields that shape the networks: a trained model cannot take other values (see :meth:`sb3_rmbil.RMBIL.with_settings`).
+ARCHITECTURE_FIELDS: tuple[str, ...] = (
+    "dynamics_hidden",
+    "dynamics_structure",
+    "controller_hidden",
+    "generator_hidden",
+    "activation",
+    "latent_dim",
+)
+
+#: Fields that say how the trained Neural ODE is integrated: changing them changes the model the controller was
+#: trained through, so a reused Neural ODE keeps them.
+INTEGRATION_FIELDS: tuple[str, ...] = ("solver", "rtol", "atol", "substeps", "adjoint")
+
+#: Fields that shape phase 1 (the Neural ODE). Two fits with the same data, seed and these fields train the same
+#: dynamics model, whatever their controller, noise and generator settings (:meth:`sb3_rmbil.RMBIL.from_parts`).
+DYNAMICS_FIELDS: tuple[str, ...] = (
+    "dynamics_hidden",
+    "dynamics_structure",
+    "activation",
+    *INTEGRATION_FIELDS,
+    "horizon",
+    "batch_size",
+    "dynamics_lr",
+    "lr_decay",
+    "lr_decay_every",
+    "dynamics_epochs",
+    "dynamics_tol",
+    "dynamics_weight_decay",
+    "windows_per_epoch",
+    "max_grad_norm",
+)
+
+
 #: Named presets: each is a set of overrides of :class:`RMBILConfig`'s defaults.
 PRESETS: Registry[dict[str, Any]] = Registry(
     "preset",

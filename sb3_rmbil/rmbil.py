@@ -20,60 +20,31 @@ import copy
 import dataclasses
 import math
 import os
-import time
-import warnings
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Sequence
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import torch
-import tqdm
 from gymnasium import spaces
 from imitation.algorithms import base as algo_base
 from imitation.data import types
 from imitation.util import logger as imit_logger
 from stable_baselines3.common.utils import get_device
-from torch import nn
 
-from sb3_rmbil import diagnostics
-from sb3_rmbil.controller import NDIController, closed_loop_rollout
-from sb3_rmbil.data import WindowDataset, check_box, validate_demonstrations
+from sb3_rmbil.controller import NDIController, closed_loop_rollout, implied_action_mse
+from sb3_rmbil.dataset import WindowDataset, check_box, validate_demonstrations
 from sb3_rmbil.dynamics import ActuatedNeuralODE
 from sb3_rmbil.generator import CVAEGenerator
 from sb3_rmbil.noise_injection import StateNoiseInjection
 from sb3_rmbil.normalization import Normalizer
 from sb3_rmbil.policies import RMBILPolicy
-from sb3_rmbil.presets import RMBILConfig, make_config
+from sb3_rmbil.presets import ARCHITECTURE_FIELDS, DYNAMICS_FIELDS, INTEGRATION_FIELDS, RMBILConfig, make_config
 from sb3_rmbil.save_util import box_from_json, box_to_json, load_archive, save_archive
+from sb3_rmbil.training import Phase, PhaseResult, PhaseRunner, frozen
 
 _FORMAT = "sb3_rmbil.RMBIL"
-#: A phase is stopped as diverged when its epoch loss exceeds this multiple of its first epoch's loss.
-DIVERGENCE_FACTOR = 1e3
-
-
-@dataclass
-class PhaseResult:
-    """What one training phase did.
-
-    Attributes:
-        phase: ``"dynamics"``, ``"controller"``, ``"robust"`` or ``"generator"``.
-        epochs: Epochs completed.
-        loss: Epoch-mean loss of the last good epoch (``nan`` if none).
-        status: ``"converged"`` (loss below tolerance), ``"max_epochs"``, ``"diverged"`` or ``"skipped"``.
-        seconds: Wall-clock time.
-        batches: Gradient steps taken.
-        metrics: Last logged diagnostics of the phase.
-    """
-
-    phase: str
-    epochs: int
-    loss: float
-    status: str
-    seconds: float
-    batches: int
-    metrics: dict[str, float] = dataclasses.field(default_factory=dict)
+#: The trained parts of a model, as saved.
+_PARTS = ("obs_normalizer", "act_normalizer", "dynamics", "controller", "generator")
 
 
 class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
@@ -130,11 +101,13 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
         self._fitted_statistics = False
         self._policy: RMBILPolicy | None = None
         self.history: list[PhaseResult] = []
-        self._logged_epochs = 0
         self._curriculum_horizon: int | None = None  # set by the controller phase's horizon curriculum
+        self._reused_dynamics: PhaseResult | None = None  # set by from_parts: phase 1 of the model it came from
+        self._trajectories: list[types.Trajectory] = []
         if observation_space is not None and action_space is not None:
             self._build(observation_space, action_space)
         super().__init__(demonstrations=demonstrations, custom_logger=custom_logger or imit_logger.configure(format_strs=[]))
+        self._runner = PhaseRunner(self._torch_gen)
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         # imitation's __setstate__ attaches a fresh stdout logger to copies; keep copies as quiet as the original.
@@ -161,7 +134,7 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
             substeps=cfg.substeps,
             adjoint=cfg.adjoint,
         ).to(self.device)
-        self.controller = NDIController(n, m, cfg.controller_hidden, cfg.activation).to(self.device)
+        self.controller = NDIController(n, m, cfg.controller_hidden, cfg.activation, cfg.gain).to(self.device)
         self.generator = CVAEGenerator(n, cfg.latent_dim, cfg.generator_hidden, cfg.activation).to(self.device)
         self._policy = RMBILPolicy(
             self.observation_space,
@@ -190,6 +163,7 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
             self._build(obs_space, act_space)
         if not self._fitted_statistics:
             self._fit_statistics(trajs)
+        self._trajectories = trajs
         self._data = WindowDataset.build(trajs, self.config.horizon, self.obs_normalizer, self.act_normalizer, self.device)
 
     @torch.no_grad()
@@ -207,7 +181,7 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
         )
         step_std = steps.std(dim=0, unbiased=False).clamp_min(1e-3)
         self.generator.step_scale.copy_(step_std)
-        self.controller.nu_scale.copy_(self.config.gain * step_std)
+        self.controller.step_scale.copy_(step_std)
         self._fitted_statistics = True
 
     @property
@@ -230,96 +204,13 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
         return self.act_normalizer(low), self.act_normalizer(high)
 
     # ------------------------------------------------------------------ phases
-    def _run_phase(
-        self,
-        phase: str,
-        module: nn.Module,
-        lr: float,
-        n_epochs: int,
-        tol: float,
-        indices: torch.Tensor,
-        loss_fn: Callable[[torch.Tensor], tuple[torch.Tensor, dict[str, float]]],
-        diagnostics: Callable[[], dict[str, float]] | None,
-        progress_bar: bool,
-        on_epoch: Callable[[int], None] | None = None,
-        weight_decay: float = 0.0,
-    ) -> PhaseResult:
-        """The loop shared by all phases: epochs of shuffled batches, lr decay, tolerance stop, divergence guard."""
-        cfg = self.config
-        start = time.perf_counter()
-        if n_epochs <= 0:
-            result = PhaseResult(phase, 0, float("nan"), "skipped", 0.0, 0)
-            self.history.append(result)
-            return result
-        params = [p for p in module.parameters() if p.requires_grad]
-        optimizer = (
-            torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay) if weight_decay else torch.optim.Adam(params, lr=lr)
-        )
-        scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=cfg.lr_decay_every, gamma=cfg.lr_decay)
-        good_state = copy.deepcopy(module.state_dict())
-        first_loss, last_loss, status, batches, metrics = None, float("nan"), "max_epochs", 0, {}
-        bar = tqdm.trange(n_epochs, desc=f"RMBIL {phase}", disable=not progress_bar, leave=False)
-        epochs_done = 0
-        for epoch in bar:
-            if cfg.windows_per_epoch is not None:
-                picks = torch.randint(len(indices), (cfg.windows_per_epoch,), generator=self._torch_gen, device=self.device)
-            else:
-                picks = torch.randperm(len(indices), generator=self._torch_gen, device=self.device)
-            if on_epoch is not None:
-                on_epoch(epoch)
-            total, count, bad = 0.0, 0, None
-            for batch in indices[picks].split(cfg.batch_size):
-                loss, _ = loss_fn(batch)
-                if not torch.isfinite(loss):
-                    bad = f"the {phase} loss became {loss.item()} in epoch {epoch}"
-                    break
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                if cfg.max_grad_norm is not None:
-                    norm = torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
-                    if not torch.isfinite(norm):
-                        bad = f"the {phase} gradients became non-finite in epoch {epoch}"
-                        break
-                optimizer.step()
-                total += loss.item() * len(batch)
-                count += len(batch)
-                batches += 1
-            epoch_loss = total / max(count, 1)
-            if bad is None and first_loss is not None and epoch_loss > DIVERGENCE_FACTOR * first_loss:
-                bad = f"the {phase} loss diverged to {epoch_loss:.3g} (first epoch {first_loss:.3g}) in epoch {epoch}"
-            if bad is not None:
-                module.load_state_dict(good_state)
-                status = "diverged"
-                message = (
-                    f"RMBIL stopped the {phase} phase: {bad}. The weights of the last good epoch were restored. "
-                    f"Try a smaller {phase}_lr, a shorter horizon, or a smaller max_grad_norm."
-                )
-                warnings.warn(message, RuntimeWarning, stacklevel=3)
-                self.logger.log(message)
-                break
-            first_loss = epoch_loss if first_loss is None else first_loss
-            last_loss = epoch_loss
-            good_state = copy.deepcopy(module.state_dict())
-            epochs_done = epoch + 1
-            metrics = {f"rmbil/{phase}_loss": epoch_loss, f"rmbil/{phase}_lr": optimizer.param_groups[0]["lr"]}
-            if diagnostics is not None:
-                metrics.update(diagnostics())
-            for key, value in metrics.items():
-                self.logger.record(key, value)
-            self.logger.record("rmbil/phase_epoch", epoch)
-            self.logger.dump(self._logged_epochs)
-            self._logged_epochs += 1
-            bar.set_postfix(loss=f"{epoch_loss:.3g}")
-            if epoch_loss < tol and self._controller_horizon == cfg.horizon:  # no early stop mid-curriculum
-                status = "converged"
-                break
-            scheduler.step()
-        bar.close()
-        result = PhaseResult(phase, epochs_done, last_loss, status, time.perf_counter() - start, batches, metrics)
+    def _run(self, phase: Phase, progress_bar: bool) -> PhaseResult:
+        result = self._runner.run(phase, self.config, self.logger, progress_bar)
         self.history.append(result)
         return result
 
-    def _tracking_loss(self, batch: torch.Tensor, noise: StateNoiseInjection | None) -> tuple[torch.Tensor, dict]:
+    def _tracking_loss(self, batch: torch.Tensor, noise: StateNoiseInjection | None) -> torch.Tensor:
+        """``L_phi(tau)`` (``L'_phi(tau)`` with noise) plus the optional action-consistency term."""
         data, cfg = self._require_data(), self.config
         states, actions = data.windows(batch, self._controller_horizon)
         pred, _ = closed_loop_rollout(
@@ -334,9 +225,10 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
         )
         loss = torch.mean((pred - states[:, 1:]) ** 2)
         if cfg.action_consistency > 0:
-            implied = self.controller.track(states[:, :-1], states[:, 1:], cfg.gain)
-            loss = loss + cfg.action_consistency * torch.mean((implied - actions) ** 2)
-        return loss, {}
+            loss = loss + cfg.action_consistency * implied_action_mse(
+                self.controller, states[:, :-1], states[:, 1:], actions, cfg.gain
+            )
+        return loss
 
     @property
     def _controller_horizon(self) -> int:
@@ -348,16 +240,38 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
         ramp = cfg.horizon_curriculum
         self._curriculum_horizon = cfg.horizon if ramp == 0 else min(cfg.horizon, 1 + (cfg.horizon - 1) * epoch // ramp)
 
-    def train_dynamics(self, n_epochs: int | None = None, progress_bar: bool = True) -> PhaseResult:
-        """Phase 1: fits ``f_theta`` to the multi-step state error ``L_theta(tau)`` (Algorithm 1, lines 1-7)."""
-        data, cfg = self._require_data(), self.config
+    def _controller_phase(self, name: str, n_epochs: int, tol: float, noise: StateNoiseInjection | None) -> Phase:
+        return Phase(
+            name,
+            self.controller,
+            self.config.controller_lr,
+            n_epochs,
+            tol,
+            self._require_data().starts,
+            lambda batch: self._tracking_loss(batch, noise),
+            diagnostics=self._controller_diagnostics,
+            on_epoch=self._curriculum if noise is None else None,
+            may_stop=lambda: self._controller_horizon == self.config.horizon,  # no early stop mid-curriculum
+        )
 
-        def loss_fn(batch: torch.Tensor) -> tuple[torch.Tensor, dict]:
+    def train_dynamics(self, n_epochs: int | None = None, progress_bar: bool = True) -> PhaseResult:
+        """Phase 1: fits ``f_theta`` to the multi-step state error ``L_theta(tau)`` (Algorithm 1, lines 1-7).
+
+        A model built with :meth:`from_parts` has a trained Neural ODE already: with ``n_epochs=None`` this phase is
+        then recorded as ``"reused"`` and trains nothing (pass ``n_epochs`` to fine-tune it).
+        """
+        data, cfg = self._require_data(), self.config
+        if n_epochs is None and self._reused_dynamics is not None:
+            result = dataclasses.replace(self._reused_dynamics, status="reused", seconds=0.0)
+            self.history.append(result)
+            return result
+
+        def loss_fn(batch: torch.Tensor) -> torch.Tensor:
             states, actions = data.windows(batch, cfg.horizon)
             pred = self.dynamics.rollout(states[:, 0], actions, self.sample_period)
-            return torch.mean((pred[:, 1:] - states[:, 1:]) ** 2), {}
+            return torch.mean((pred[:, 1:] - states[:, 1:]) ** 2)
 
-        return self._run_phase(
+        phase = Phase(
             "dynamics",
             self.dynamics,
             cfg.dynamics_lr,
@@ -365,28 +279,17 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
             cfg.dynamics_tol,
             data.starts,
             loss_fn,
-            None,
-            progress_bar,
             weight_decay=cfg.dynamics_weight_decay,
         )
+        return self._run(phase, progress_bar)
 
     def train_controller(self, n_epochs: int | None = None, progress_bar: bool = True) -> PhaseResult:
         """Phase 2: trains ``pi_phi`` in closed loop through the frozen dynamics (Algorithm 1, lines 8-12)."""
-        data, cfg = self._require_data(), self.config
-        with _Freeze([self.dynamics]):
+        cfg = self.config
+        n_epochs = cfg.controller_epochs if n_epochs is None else n_epochs
+        with frozen([self.dynamics]):
             try:
-                return self._run_phase(
-                    "controller",
-                    self.controller,
-                    cfg.controller_lr,
-                    cfg.controller_epochs if n_epochs is None else n_epochs,
-                    cfg.controller_tol,
-                    data.starts,
-                    lambda batch: self._tracking_loss(batch, None),
-                    self._controller_diagnostics,
-                    progress_bar,
-                    self._curriculum,
-                )
+                return self._run(self._controller_phase("controller", n_epochs, cfg.controller_tol, None), progress_bar)
             finally:
                 self._curriculum_horizon = None
 
@@ -395,38 +298,27 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
 
         With ``sigma_x = 0`` the phase is skipped: that is MBIL.
         """
-        data, cfg = self._require_data(), self.config
-        n_epochs = cfg.robust_epochs if n_epochs is None else n_epochs
-        if cfg.sigma_x == 0:
-            n_epochs = 0
+        cfg = self.config
+        self._require_data()
+        n_epochs = 0 if cfg.sigma_x == 0 else (cfg.robust_epochs if n_epochs is None else n_epochs)
         noise = StateNoiseInjection(cfg.sigma_x, cfg.noise_mode, cfg.noise_target, generator=self._torch_gen)
-        with _Freeze([self.dynamics]):
-            return self._run_phase(
-                "robust",
-                self.controller,
-                cfg.controller_lr,
-                n_epochs,
-                cfg.robust_tol,
-                data.starts,
-                lambda batch: self._tracking_loss(batch, noise),
-                self._controller_diagnostics,
-                progress_bar,
-            )
+        with frozen([self.dynamics]):
+            return self._run(self._controller_phase("robust", n_epochs, cfg.robust_tol, noise), progress_bar)
 
     def train_generator(self, n_epochs: int | None = None, progress_bar: bool = True) -> PhaseResult:
         """Trains the CVAE on consecutive state pairs with the loss of Eq. (20)."""
         data, cfg = self._require_data(), self.config
 
-        def loss_fn(batch: torch.Tensor) -> tuple[torch.Tensor, dict]:
+        def loss_fn(batch: torch.Tensor) -> torch.Tensor:
             condition = data.states[batch]
             if cfg.generator_noise > 0:
                 condition = condition + cfg.generator_noise * torch.randn(
                     condition.shape, generator=self._torch_gen, device=self.device
                 )
             loss, _, _ = self.generator.loss(data.states[batch + 1], condition, cfg.kl_weight)
-            return loss, {}
+            return loss
 
-        return self._run_phase(
+        phase = Phase(
             "generator",
             self.generator,
             cfg.generator_lr,
@@ -434,9 +326,9 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
             cfg.generator_tol,
             data.pairs,
             loss_fn,
-            self._generator_diagnostics,
-            progress_bar,
+            diagnostics=self._generator_diagnostics,
         )
+        return self._run(phase, progress_bar)
 
     @torch.no_grad()
     def _diagnostic_batch(self, size: int = 2048) -> torch.Tensor:
@@ -447,11 +339,9 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
     @torch.no_grad()
     def _controller_diagnostics(self) -> dict[str, float]:
         """Implied action error: the controller's actions on the expert's states against the expert's actions."""
-        data, cfg = self._require_data(), self.config
-        idx = self._diagnostic_batch()
-        states, actions = data.windows(idx, 1)
-        implied = self.controller.track(states[:, 0], states[:, 1], cfg.gain)
-        return {"rmbil/implied_action_mse": torch.mean((implied - actions[:, 0]) ** 2).item()}
+        states, actions = self._require_data().windows(self._diagnostic_batch(), 1)
+        mse = implied_action_mse(self.controller, states[:, 0], states[:, 1], actions[:, 0], self.config.gain)
+        return {"rmbil/implied_action_mse": mse.item()}
 
     @torch.no_grad()
     def _generator_diagnostics(self) -> dict[str, float]:
@@ -494,37 +384,118 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
         self.train(progress_bar=progress_bar, **epochs)
         return self
 
-    def diagnose(
+    def log_metrics(self, metrics: dict[str, float]) -> None:
+        """Records ``metrics`` through this model's logger (one dump, after the training epochs logged so far)."""
+        for key, value in metrics.items():
+            self.logger.record(key, value)
+        self.logger.dump(self._runner.logged_epochs)
+
+    # ------------------------------------------------------------------ reuse
+    def with_settings(
         self,
-        trajectories: Sequence[types.Trajectory],
-        env: gym.Env | None = None,
-        open_loop_steps: Sequence[int] = (1, 10, 50),
-    ) -> dict[str, float]:
-        """Measures the fit on held-out demonstrations and records it under ``rmbil/diagnostics/...``.
+        *,
+        rng: np.random.Generator | None = None,
+        custom_logger: imit_logger.HierarchicalLogger | None = None,
+        **overrides: Any,
+    ) -> RMBIL:
+        """A copy of this model, with every trained part, and other hyperparameters for what is trained next.
+
+        Use it to try controller, noise or generator options on one trained Neural ODE::
+
+            base = RMBIL(demos, robust_epochs=0)
+            base.train_dynamics()
+            mbil = base.with_settings(sigma_x=0.0).learn(dynamics_epochs=0)
+            rmbil = base.with_settings(sigma_x=0.25).learn(dynamics_epochs=0)
+
+        What depends on a setting follows it: a new training ``gain`` rescales the controller's input (and becomes
+        the policy's gain), a new ``horizon`` rebuilds the training windows. The copy keeps this model's history.
 
         Args:
-            trajectories: Held-out demonstrations (not the training ones, for an honest figure).
-            env: The env they came from; enables the input-sensitivity check (it sets MuJoCo states, and is not
-                training interaction).
-            open_loop_steps: Steps at which the open-loop state error is reported.
+            rng: Random generator of the copy (default: a copy of this model's, so both draw the same batches).
+            custom_logger: Logger of the copy (default: a quiet one).
+            **overrides: Fields of :class:`~sb3_rmbil.presets.RMBILConfig`.
 
-        Returns:
-            The measurements: implied action MSE, open-loop MSE per step, and with ``env`` the input-sensitivity
-            R^2 and cosine (see :mod:`sb3_rmbil.diagnostics`).
+        Raises:
+            TypeError: For an unknown field.
+            ValueError: For a field that shapes the networks (:data:`~sb3_rmbil.presets.ARCHITECTURE_FIELDS`) or
+                says how the trained Neural ODE integrates (:data:`~sb3_rmbil.presets.INTEGRATION_FIELDS`), or an
+                invalid value.
         """
-        trajs, _, _ = validate_demonstrations(
-            trajectories, max(open_loop_steps) + 1, self.observation_space, self.action_space
+        make_config(self.preset, **overrides)  # unknown names raise TypeError listing the valid ones
+        frozen_fields = ARCHITECTURE_FIELDS + INTEGRATION_FIELDS
+        current = self.config.to_dict()
+        refused = sorted(
+            k
+            for k in overrides
+            if k in frozen_fields and make_config(self.preset, **{k: overrides[k]}).to_dict()[k] != current[k]
         )
-        out = {"implied_action_mse": diagnostics.implied_action_error(self, trajs)}
-        for step, err in diagnostics.open_loop_error(self, trajs, open_loop_steps).items():
-            out[f"open_loop_mse_{step}"] = err
-        if env is not None:
-            for key, value in diagnostics.input_sensitivity(self, env, trajs).items():
-                out[f"input_sensitivity_{key}"] = value
-        for key, value in out.items():
-            self.logger.record(f"rmbil/diagnostics/{key}", value)
-        self.logger.dump(self._logged_epochs)
-        return out
+        if refused:
+            raise ValueError(
+                f"with_settings cannot change {refused} of a trained model: they shape its networks or how its Neural "
+                "ODE integrates. Train a new RMBIL(...) with them instead."
+            )
+        copy_ = copy.deepcopy(self)
+        copy_.config = dataclasses.replace(self.config, **overrides)
+        copy_.controller.train_gain = copy_.config.gain
+        if copy_.config.gain != self.config.gain:
+            copy_.policy.gain = copy_.config.gain
+        if rng is not None:
+            copy_.rng = rng
+            copy_._torch_gen.manual_seed(int(rng.integers(2**31)))
+        if custom_logger is not None:
+            copy_._logger = custom_logger
+        if copy_._trajectories and copy_.config.horizon != self.config.horizon:
+            copy_.set_demonstrations(copy_._trajectories)
+        return copy_
+
+    @classmethod
+    def from_parts(cls, demonstrations: Sequence[types.Trajectory], dynamics_from: RMBIL, **kwargs: Any) -> RMBIL:
+        """A new model that starts from the trained Neural ODE (and normalization) of ``dynamics_from``.
+
+        Everything else (controller, generator, their statistics) is new, built as ``RMBIL(demonstrations,
+        **kwargs)`` builds it, so MBIL and RMBIL (or any two controller settings) can share one dynamics fit. Its
+        :meth:`train_dynamics` then records phase 1 as ``"reused"`` instead of training it again.
+
+        Args:
+            demonstrations: The demonstrations ``dynamics_from`` was trained on (same normalization statistics).
+            dynamics_from: A model whose dynamics phase has run.
+            **kwargs: Arguments of :class:`RMBIL` (``rng``, ``preset``, hyperparameters...). The spaces and the sample
+                period default to those of ``dynamics_from``.
+
+        Raises:
+            ValueError: If a phase-1 setting (:data:`~sb3_rmbil.presets.DYNAMICS_FIELDS`), the sample period or the
+                spaces differ from ``dynamics_from``'s, or the demonstrations' statistics do not match its.
+        """
+        kwargs.setdefault("observation_space", dynamics_from.observation_space)
+        kwargs.setdefault("action_space", dynamics_from.action_space)
+        kwargs.setdefault("sample_period", dynamics_from.sample_period)
+        kwargs.setdefault("preset", dynamics_from.preset)
+        model = cls(demonstrations, **kwargs)
+        mine, theirs = model.config.to_dict(), dynamics_from.config.to_dict()
+        differ = {k: (mine[k], theirs[k]) for k in DYNAMICS_FIELDS if mine[k] != theirs[k]}
+        if differ:
+            raise ValueError(
+                f"from_parts: phase-1 settings differ from the donor's {differ} (new, donor). Give both the same "
+                "dynamics settings, or train a new Neural ODE."
+            )
+        if not math.isclose(model.sample_period, dynamics_from.sample_period):
+            raise ValueError(
+                f"from_parts: sample period {model.sample_period} differs from the donor's {dynamics_from.sample_period}."
+            )
+        for name in ("observation_space", "action_space"):
+            if getattr(model, name) != getattr(dynamics_from, name):
+                raise ValueError(f"from_parts: the {name.replace('_', ' ')} differs from the donor's.")
+        for part in ("obs_normalizer", "act_normalizer"):
+            a, b = getattr(model, part).state_dict(), getattr(dynamics_from, part).state_dict()
+            if any(not torch.allclose(a[k], b[k].to(a[k])) for k in a):
+                raise ValueError(
+                    f"from_parts: the donor was trained on other demonstrations ({part} statistics differ); its Neural "
+                    "ODE works in their normalized units. Pass the demonstrations it was trained on."
+                )
+        model.dynamics.load_state_dict(dynamics_from.dynamics.state_dict())
+        donor_phase = next((r for r in reversed(dynamics_from.history) if r.phase == "dynamics"), None)
+        model._reused_dynamics = donor_phase or PhaseResult("dynamics", 0, float("nan"), "reused", 0.0, 0)
+        return model
 
     # ------------------------------------------------------------------ save / load
     def save(self, path: str | os.PathLike, overwrite: bool = False) -> str:
@@ -547,13 +518,7 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
             "gain": np.asarray(policy.gain).tolist(),
             "fitted_statistics": self._fitted_statistics,
         }
-        state = {
-            "obs_normalizer": self.obs_normalizer.state_dict(),
-            "act_normalizer": self.act_normalizer.state_dict(),
-            "dynamics": self.dynamics.state_dict(),
-            "controller": self.controller.state_dict(),
-            "generator": self.generator.state_dict(),
-        }
+        state = {name: getattr(self, name).state_dict() for name in _PARTS}
         return str(save_archive(path, _FORMAT, meta, state, overwrite))
 
     @classmethod
@@ -590,33 +555,20 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
             sample_period=meta["sample_period"],
             **{k: tuple(v) if isinstance(v, list) else v for k, v in config.items()},
         )
-        for name in ("obs_normalizer", "act_normalizer", "dynamics", "controller", "generator"):
-            getattr(model, name).load_state_dict(state[name])
+        controller = dict(state.get("controller", {}))
+        if "nu_scale" in controller:  # files of sb3_rmbil <= 0.1 stored train_gain * step_scale in one buffer
+            controller["step_scale"] = controller.pop("nu_scale") / model.config.gain
+            state = {**state, "controller": controller}
+        for name in _PARTS:
+            try:
+                getattr(model, name).load_state_dict(state[name])
+            except (KeyError, RuntimeError) as err:
+                raise ValueError(
+                    f"{path}: the weights of {name!r} do not match the hyperparameters in its JSON ({err}). "
+                    "The file was edited or is damaged: save the model again."
+                ) from None
         model.policy.gain = meta["gain"]
         model._fitted_statistics = bool(meta.get("fitted_statistics", True))
         if demonstrations is not None:
             model.set_demonstrations(demonstrations)
         return model
-
-    def set_gain(self, gain: float | Sequence[float]) -> None:
-        """Sets ``K_n`` of the inference policy (the training gain stays ``config.gain``)."""
-        self.policy.gain = gain  # the policy's setter validates it
-
-
-class _Freeze:
-    """Context manager that freezes modules (no gradients to their parameters) and restores them afterwards."""
-
-    def __init__(self, modules: Sequence[nn.Module]) -> None:
-        self.modules = modules
-        self._saved: list[list[bool]] = []
-
-    def __enter__(self) -> _Freeze:
-        self._saved = [[p.requires_grad for p in m.parameters()] for m in self.modules]
-        for m in self.modules:
-            m.requires_grad_(False)
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        for m, flags in zip(self.modules, self._saved, strict=True):
-            for p, flag in zip(m.parameters(), flags, strict=True):
-                p.requires_grad_(flag)

@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import copy
-import dataclasses
-
 import numpy as np
 import pytest
 import torch
@@ -76,8 +73,8 @@ def affine_pair(affine_mbil) -> tuple[RMBIL, RMBIL]:
     without noise (MBIL) and with noise injection (RMBIL)."""
     torch.set_num_threads(1)
     extra = 15
-    mbil, rmbil = copy.deepcopy(affine_mbil), copy.deepcopy(affine_mbil)
+    mbil = affine_mbil.with_settings()
+    rmbil = affine_mbil.with_settings(sigma_x=0.25, noise_mode="every_step", noise_target="state")
     mbil.train_controller(extra, progress_bar=False)
-    rmbil.config = dataclasses.replace(rmbil.config, sigma_x=0.25, noise_mode="every_step", noise_target="state")
     rmbil.train_robust(extra, progress_bar=False)
     return mbil, rmbil

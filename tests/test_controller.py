@@ -48,6 +48,6 @@ def test_closed_loop_rollout_shapes_bounds_and_noise_targets() -> None:
 
 def test_nu_is_linear_in_the_gain() -> None:
     ctrl = NDIController(3, 2, hidden=(8,))
-    ctrl.nu_scale.fill_(0.5)
+    ctrl.step_scale.fill_(0.5)
     x, ref = torch.randn(4, 3), torch.randn(4, 3)
     torch.testing.assert_close(ctrl.track(x, ref, 2.0), ctrl(2.0 * (ref - x), x))

@@ -13,10 +13,10 @@ from imitation.data.types import TrajectoryWithRew
 from sb3_rmbil import demos, experts
 
 try:
-    from benchmarks import make_demos
+    from benchmarks.experts import make_demos
 except ImportError:  # plain `pytest` without the repo root on sys.path
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    from benchmarks import make_demos
+    from benchmarks.experts import make_demos
 
 SHIPPED = [env_id for env_id in demos.shipped_envs() if env_id in experts.EXPERTS]
 ENV_KIND = [(env_id, kind) for env_id in SHIPPED for kind in demos.KINDS]
@@ -58,7 +58,7 @@ def test_default_kind_is_stochastic() -> None:
 
 
 def test_errors() -> None:
-    with pytest.raises(ValueError, match=r"only 50 shipped episodes for Hopper-v4.*regenerate"):
+    with pytest.raises(ValueError, match=r"only 50 shipped episodes for Hopper-v4.*n_episodes <= 50"):
         demos.load("Hopper-v4", n_episodes=51)
     with pytest.raises(ValueError, match=r"Unknown demonstration kind .*deterministic.*stochastic"):
         demos.load("Hopper-v4", kind="noisy")

@@ -13,7 +13,7 @@ from tests import input_affine
 
 def test_diagnose_on_the_input_affine_fit_is_small(affine_mbil) -> None:
     held_out = input_affine.demonstrations(n_episodes=3, seed=42)
-    out = affine_mbil.diagnose(held_out)
+    out = diagnostics.diagnose(affine_mbil, held_out)
     assert out["implied_action_mse"] < 0.05  # normalized; measured about 0.01
     assert out["open_loop_mse_1"] < out["open_loop_mse_50"] < 0.01
 

@@ -83,7 +83,7 @@ def test_gain_can_be_changed_at_inference(fitted) -> None:
     policy, before = fitted.policy, fitted.policy.gain
     try:
         a1 = policy.predict(obs, deterministic=True)[0]
-        fitted.set_gain(10.0)
+        fitted.policy.gain = 10.0
         assert policy.gain == 10.0
         a10 = policy.predict(obs, deterministic=True)[0]
         assert not np.allclose(a1, a10)
@@ -97,7 +97,7 @@ def test_gain_can_be_changed_at_inference(fitted) -> None:
 
 
 def test_save_load_round_trip_is_exact(fitted, tmp_path) -> None:
-    fitted.set_gain(1.0)
+    fitted.policy.gain = 1.0
     path = fitted.save(tmp_path / "model")
     assert path.endswith(".zip")
     loaded = RMBIL.load(path, device="cpu")

@@ -22,7 +22,8 @@ from imitation.data import types
 from sb3_rmbil import RMBIL
 rng = np.random.default_rng(0)
 demos = [types.Trajectory(obs=rng.normal(size=(21, 3)), acts=rng.normal(size=(20, 1)), infos=None, terminal=True)]
-RMBIL(demos, preset="tiny", dynamics_epochs=1, controller_epochs=1, robust_epochs=1, generator_epochs=1).learn(progress_bar=False)
+epochs = dict(dynamics_epochs=1, controller_epochs=1, robust_epochs=1, generator_epochs=1)
+RMBIL(demos, preset="tiny", **epochs).learn(progress_bar=False)
 import sys
 print("triton loaded:", "triton._C.libtriton" in sys.modules)
 env = gym.make("Hopper-v4", render_mode="rgb_array", width=32, height=32)

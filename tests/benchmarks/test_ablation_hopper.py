@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from benchmarks import ablation_hopper as A
+from benchmarks.ablations import hopper as A
 from sb3_rmbil.presets import RMBILConfig, make_config
 
 
@@ -76,7 +76,7 @@ def test_table_pools_seeds_and_reports_episode_counts(tmp_path: Path) -> None:
 
 
 def test_fall_recorder_keeps_the_first_fall_per_episode_and_sub_env() -> None:
-    from benchmarks.ablation_robustness import FallRecorder
+    from benchmarks.ablations.robustness import FallRecorder
 
     recorder = FallRecorder()
     lengths = np.zeros(2, dtype=int)
@@ -101,7 +101,7 @@ def test_fall_recorder_keeps_the_first_fall_per_episode_and_sub_env() -> None:
 
 
 def test_robustness_tables_pool_files_and_skip_missing_fall_records() -> None:
-    from benchmarks.ablation_robustness import ENVS, falls_table, table
+    from benchmarks.ablations.robustness import ENVS, falls_table, table
 
     def result(names: list[str], with_falls: bool) -> dict:
         per_env = {env: [1000.0, 2000.0] for env in ENVS}

@@ -8,16 +8,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from benchmarks import dart, experiments
+from benchmarks import experiments
 from benchmarks import methods as M
+from benchmarks.harness import cells, storage
+from benchmarks.harness import config as hconfig
+from benchmarks.methods import dart
 
 #: A BC fit of a few batches on one truncated demonstration: seconds.
 TINY_BC = {"bc": dict(n_batches=5, log_interval=1)}
 
 
-def _config(run_dir: Path, **kwargs) -> experiments.HarnessConfig:
+def _config(run_dir: Path, **kwargs) -> hconfig.HarnessConfig:
     base = dict(method_settings=TINY_BC, eval_episodes=1, max_demo_steps=50, eval_envs=1, progress=False)
-    return experiments.HarnessConfig(run_dir=run_dir, **{**base, **kwargs})
+    return hconfig.HarnessConfig(run_dir=run_dir, **{**base, **kwargs})
 
 
 # ---------------------------------------------------------------------------------------------------------- registry
@@ -33,7 +36,7 @@ def test_unknown_method_lists_valid_names() -> None:
         M.make_learner("sac")
     for name in M.METHODS:
         assert name in str(err.value)
-    with pytest.raises(ValueError, match="valid methods"):
+    with pytest.raises(ValueError, match="Unknown method .nope.; valid names are"):
         M.parse_methods("bc,nope")
     with pytest.raises(ValueError, match="No method"):
         M.parse_methods(" , ")
@@ -58,39 +61,39 @@ def test_env_without_demonstrations_is_rejected(tmp_path: Path) -> None:
 # ---------------------------------------------------------------------------------------------------------- storage
 def test_write_once_never_overwrites(tmp_path: Path) -> None:
     path = tmp_path / "a" / "cell.json"
-    experiments.write_json_once(path, {"x": 1})
+    storage.write_json_once(path, {"x": 1})
     with pytest.raises(FileExistsError):
-        experiments.write_json_once(path, {"x": 2})
+        storage.write_json_once(path, {"x": 2})
     assert json.loads(path.read_text()) == {"x": 1}
     assert [p.name for p in path.parent.iterdir()] == ["cell.json"]  # no temporary file left behind
 
 
 def test_a_cell_written_meanwhile_by_another_process_is_kept(tmp_path: Path) -> None:
     path = tmp_path / "cells" / "c.json"
-    assert experiments.write_cell(path, {"by": "first"})
+    assert storage.write_cell(path, {"by": "first"})
     with pytest.warns(UserWarning, match="another process"):
-        assert not experiments.write_cell(path, {"by": "second"})
+        assert not storage.write_cell(path, {"by": "second"})
     assert json.loads(path.read_text()) == {"by": "first"}
 
 
 def test_demo_indices_are_nested_and_complete() -> None:
-    small, large = experiments.demo_indices(5, 3, 50), experiments.demo_indices(10, 3, 50)
+    small, large = cells.demo_indices(5, 3, 50), cells.demo_indices(10, 3, 50)
     assert set(small) <= set(large)
-    assert experiments.demo_indices(50, 3, 50) == list(range(50))
+    assert cells.demo_indices(50, 3, 50) == list(range(50))
     with pytest.raises(ValueError):
-        experiments.demo_indices(51, 0, 50)
+        cells.demo_indices(51, 0, 50)
 
 
 # ---------------------------------------------------------------------------------------------------------- a run
 @pytest.fixture(scope="module")
-def bc_run(tmp_path_factory: pytest.TempPathFactory) -> experiments.HarnessConfig:
+def bc_run(tmp_path_factory: pytest.TempPathFactory) -> hconfig.HarnessConfig:
     """One cheap cell of the demos sweep: BC, 5 batches, one 50-step demonstration, one evaluation episode."""
     config = _config(tmp_path_factory.mktemp("bench") / "run")
     experiments.run_experiments(config, ["demos"], ["Hopper-v4"], ["bc"], [1], [0], [1])
     return config
 
 
-def test_minimal_run_writes_every_output(bc_run: experiments.HarnessConfig) -> None:
+def test_minimal_run_writes_every_output(bc_run: hconfig.HarnessConfig) -> None:
     run = bc_run.run_dir
     fit = run / "fits" / "Hopper-v4" / "bc" / "n1_s0"
     for path in (
@@ -118,7 +121,7 @@ def test_minimal_run_writes_every_output(bc_run: experiments.HarnessConfig) -> N
 
 
 def test_resume_skips_finished_cells_and_never_rewrites(
-    bc_run: experiments.HarnessConfig, monkeypatch: pytest.MonkeyPatch
+    bc_run: hconfig.HarnessConfig, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     cell = bc_run.run_dir / "demos" / "cells" / "Hopper-v4" / "bc" / "n1_s0.json"
     fit = bc_run.run_dir / "fits" / "Hopper-v4" / "bc" / "n1_s0" / "fit.json"
@@ -133,7 +136,7 @@ def test_resume_skips_finished_cells_and_never_rewrites(
         assert path.read_bytes() == data and path.stat().st_mtime_ns == mtime
 
 
-def test_resume_adds_only_missing_cells(bc_run: experiments.HarnessConfig, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_resume_adds_only_missing_cells(bc_run: hconfig.HarnessConfig, monkeypatch: pytest.MonkeyPatch) -> None:
     fitted = []
     real_fit = M.BCLearner.fit
 
@@ -150,18 +153,18 @@ def test_resume_adds_only_missing_cells(bc_run: experiments.HarnessConfig, monke
     assert float(row.split(" | ")[4]) >= 0  # two seeds: a seed std
 
 
-def test_resume_refuses_other_settings(bc_run: experiments.HarnessConfig) -> None:
+def test_resume_refuses_other_settings(bc_run: hconfig.HarnessConfig) -> None:
     other = _config(bc_run.run_dir, method_settings={"bc": dict(n_batches=6, log_interval=1)})
-    with pytest.raises(experiments.RunSettingsError, match="method 'bc'"):
+    with pytest.raises(hconfig.RunSettingsError, match="method 'bc'"):
         experiments.run_experiments(other, ["demos"], ["Hopper-v4"], ["bc"], [1], [0], [1])
     other = _config(bc_run.run_dir, eval_episodes=3)
-    with pytest.raises(experiments.RunSettingsError, match="eval_episodes"):
+    with pytest.raises(hconfig.RunSettingsError, match="eval_episodes"):
         experiments.run_experiments(other, ["demos"], ["Hopper-v4"], ["bc"], [1], [0], [1])
 
 
-def test_saved_policy_reloads_identically(bc_run: experiments.HarnessConfig) -> None:
-    learner, info = experiments.ensure_fit(bc_run, "Hopper-v4", "bc", 1, 0)
-    fresh = M.BCLearner.load(experiments.fit_dir(bc_run, "Hopper-v4", "bc", 1, 0), "Hopper-v4", info["settings"])
+def test_saved_policy_reloads_identically(bc_run: hconfig.HarnessConfig) -> None:
+    learner, info = cells.ensure_fit(bc_run, "Hopper-v4", "bc", 1, 0)
+    fresh = M.BCLearner.load(cells.fit_dir(bc_run, "Hopper-v4", "bc", 1, 0), "Hopper-v4", info["settings"])
     obs = np.linspace(-1, 1, 11, dtype=np.float32)
     np.testing.assert_array_equal(learner.policy.predict(obs)[0], fresh.policy.predict(obs)[0])
 
@@ -254,7 +257,7 @@ TINY_RMBIL = dict(
 )
 
 
-def _tiny_rmbil_run(run_dir: Path, mbil_overrides: dict | None = None) -> experiments.HarnessConfig:
+def _tiny_rmbil_run(run_dir: Path, mbil_overrides: dict | None = None) -> hconfig.HarnessConfig:
     settings = {
         "rmbil": dict(overrides=TINY_RMBIL, eval_gains=[0.1]),
         "mbil": dict(overrides={**TINY_RMBIL, **(mbil_overrides or {})}),
@@ -264,23 +267,23 @@ def _tiny_rmbil_run(run_dir: Path, mbil_overrides: dict | None = None) -> experi
 
 def test_mbil_starts_from_the_rmbil_cell_neural_ode(tmp_path: Path) -> None:
     config = _tiny_rmbil_run(tmp_path / "run")
-    experiments.open_run(config, ["mbil"])
+    storage.open_run(config, ["mbil"])
     assert (config.run_dir / "methods" / "rmbil.json").is_file()  # the companion's settings are recorded too
-    mbil, info = experiments.ensure_fit(config, "Hopper-v4", "mbil", 1, 0)
-    rmbil_dir = experiments.fit_dir(config, "Hopper-v4", "rmbil", 1, 0)
+    mbil, info = cells.ensure_fit(config, "Hopper-v4", "mbil", 1, 0)
+    rmbil_dir = cells.fit_dir(config, "Hopper-v4", "rmbil", 1, 0)
     assert (rmbil_dir / "fit.json").is_file()
     rmbil_info = json.loads((rmbil_dir / "fit.json").read_text())
-    rmbil, _ = experiments.ensure_fit(config, "Hopper-v4", "rmbil", 1, 0)
+    rmbil, _ = cells.ensure_fit(config, "Hopper-v4", "rmbil", 1, 0)
     for key, value in rmbil.model.dynamics.state_dict().items():
         np.testing.assert_array_equal(mbil.model.dynamics.state_dict()[key].numpy(), value.numpy())
-    assert info["phases"][0]["phase"] == "dynamics" and info["phases"][0]["status"] == "skipped"
+    assert info["phases"][0]["phase"] == "dynamics" and info["phases"][0]["status"] == "reused"
     assert info["dynamics_from"]["fit"] == str(rmbil_dir.relative_to(config.run_dir))
     rmbil_dyn = next(p for p in rmbil_info["phases"] if p["phase"] == "dynamics")
     assert info["reused_seconds"] == pytest.approx(rmbil_dyn["seconds"])
     assert info["fit_seconds"] == pytest.approx(info["own_fit_seconds"] + rmbil_dyn["seconds"])
     assert info["rmbil_config"]["sigma_x"] == 0.0
     # The loaded MBIL fit keeps the same dynamics.
-    reloaded, _ = experiments.ensure_fit(config, "Hopper-v4", "mbil", 1, 0)
+    reloaded, _ = cells.ensure_fit(config, "Hopper-v4", "mbil", 1, 0)
     for key, value in rmbil.model.dynamics.state_dict().items():
         np.testing.assert_array_equal(reloaded.model.dynamics.state_dict()[key].numpy(), value.numpy())
 
@@ -288,16 +291,16 @@ def test_mbil_starts_from_the_rmbil_cell_neural_ode(tmp_path: Path) -> None:
 def test_mbil_refuses_a_neural_ode_trained_with_other_settings(tmp_path: Path) -> None:
     config = _tiny_rmbil_run(tmp_path / "run", mbil_overrides=dict(dynamics_hidden=(8,)))
     with pytest.raises(ValueError, match="dynamics_hidden"):
-        experiments.ensure_fit(config, "Hopper-v4", "mbil", 1, 0)
-    assert not experiments.fit_dir(config, "Hopper-v4", "mbil", 1, 0).exists()
+        cells.ensure_fit(config, "Hopper-v4", "mbil", 1, 0)
+    assert not cells.fit_dir(config, "Hopper-v4", "mbil", 1, 0).exists()
 
 
 def test_mbil_refuses_a_neural_ode_of_other_demonstrations(tmp_path: Path) -> None:
     config = _tiny_rmbil_run(tmp_path / "run")
-    donor, donor_info = experiments.ensure_fit(config, "Hopper-v4", "rmbil", 1, 0)
+    donor, donor_info = cells.ensure_fit(config, "Hopper-v4", "rmbil", 1, 0)
     mbil = config.learner("mbil")
     mbil.use_companion(donor, donor_info, "donor")
-    other = experiments.load_demos("Hopper-v4", [7], "stochastic", 50)
+    other = cells.load_demos("Hopper-v4", [7], "stochastic", 50)
     with pytest.raises(ValueError, match="other demonstrations"):
         mbil.fit(other, "Hopper-v4", seed=0, progress_bar=False)
 
@@ -306,7 +309,7 @@ def test_mbil_without_companion_trains_its_own_dynamics() -> None:
     mbil = M.make_learner("mbil", overrides=TINY_RMBIL)
     assert mbil.companion() == "rmbil"
     assert M.make_learner("mbil", reuse_dynamics=False).companion() is None
-    trajs = experiments.load_demos("Hopper-v4", [0], "stochastic", 50)
+    trajs = cells.load_demos("Hopper-v4", [0], "stochastic", 50)
     info = mbil.fit(trajs, "Hopper-v4", seed=0, progress_bar=False)
     assert info["dynamics_from"] is None and info["phases"][0]["status"] != "skipped"
     assert "reused_seconds" not in info
@@ -326,14 +329,14 @@ def test_gail_budget_flags_reach_the_gail_settings() -> None:
 
 def test_dynamics_experiment_checks_only_rmbil_settings(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     config = _config(tmp_path / "run")
-    experiments.open_run(config, ["gail"])
+    storage.open_run(config, ["gail"])
     other = _config(tmp_path / "run", method_settings={"gail": dict(total_timesteps=4096)})
     monkeypatch.setattr(experiments, "run_dynamics", lambda *args: {})
     # The dynamics experiment does not use GAIL, so GAIL's other settings are no reason to refuse the run ...
     assert experiments.run_experiments(other, ["dynamics"], ["Hopper-v4"], ["gail"], [1], [0], [1]) == {"dynamics": {}}
     assert (config.run_dir / "methods" / "rmbil.json").is_file()
     # ... but the demos sweep does.
-    with pytest.raises(experiments.RunSettingsError, match="gail"):
+    with pytest.raises(hconfig.RunSettingsError, match="gail"):
         experiments.run_experiments(other, ["demos"], ["Hopper-v4"], ["gail"], [1], [0], [1])
 
 
@@ -342,6 +345,6 @@ def test_gail_round_bar_follows_progress_bar(progress_bar: bool, capsys: pytest.
     from benchmarks import run
 
     gail = M.make_learner("gail", **run.QUICK_METHOD_SETTINGS["gail"])
-    trajs = experiments.load_demos("Hopper-v4", [0], "stochastic", 50)
+    trajs = cells.load_demos("Hopper-v4", [0], "stochastic", 50)
     gail.fit(trajs, "Hopper-v4", seed=0, progress_bar=progress_bar)
     assert ("round:" in capsys.readouterr().err) == progress_bar  # imitation's per-round bar

@@ -25,13 +25,19 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
+import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from imitation.data import rollout, types
+from imitation.data.wrappers import RolloutInfoWrapper
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+
+from benchmarks.methods.bc import BC_DEFAULTS, BCLearner, train_bc
+from benchmarks.methods.evaluation import env_spaces
+from sb3_rmbil import experts
 
 
 def estimate_noise_covariance(learner_actions: np.ndarray, expert_actions: np.ndarray, scale: float = 1.0) -> np.ndarray:
@@ -261,3 +267,58 @@ def run_dart(
     result.policy = fit_policy(data, rounds)
     result.n_transitions = int(sum(len(t.acts) for t in data))
     return result
+
+
+class DARTLearner(BCLearner):
+    """DART (Laskey et al., 2017) on ``imitation``'s BC: noise-injected expert rollouts labelled with clean actions.
+
+    See :func:`benchmarks.methods.dart.run_dart` for the loop. Settings are BC's (each round's fit) plus:
+
+    * ``rounds``: noise-injection rounds (each: fit BC, re-estimate the noise covariance on held-out expert data, roll
+      out the noisy expert); ``rounds + 1`` BC fits in all;
+    * ``episodes_per_round``: noisy expert episodes per round (None: as many as there are demonstrations);
+    * ``noise_scale``: multiplies the estimated covariance (DART's optional scaling; 1 is the plain estimate);
+    * ``heldout_fraction``: share of the demonstrations held out for the first covariance estimate;
+    * ``max_episode_steps``: time limit of the noisy rollouts (None: the env's own, 1000).
+    """
+
+    name = "dart"
+    uses_expert = True
+    uses_env = True
+    defaults: ClassVar[dict[str, Any]] = dict(
+        BC_DEFAULTS, rounds=2, episodes_per_round=None, noise_scale=1.0, heldout_fraction=0.2, max_episode_steps=None
+    )
+
+    def _fit(self, demos, env_id, seed, *, logger, progress_bar) -> dict[str, Any]:
+        obs_space, act_space, _ = env_spaces(env_id)
+        expert = experts.load(env_id)
+        s = self.settings
+
+        def fit_policy(trajs: Sequence[types.Trajectory], round_index: int) -> BasePolicy:
+            with logger.accumulate_means(f"dart_round_{round_index}"):
+                return train_bc(trajs, obs_space, act_space, seed + 7919 * round_index, s, logger, progress_bar)
+
+        def make_venv(venv_seed: int) -> VecEnv:
+            venv = DummyVecEnv([lambda: RolloutInfoWrapper(gym.make(env_id, max_episode_steps=s["max_episode_steps"]))])
+            venv.seed(venv_seed)
+            return venv
+
+        result = run_dart(
+            demos,
+            expert,
+            fit_policy,
+            make_venv,
+            rounds=int(s["rounds"]),
+            episodes_per_round=int(s["episodes_per_round"] or len(demos)),
+            noise_scale=float(s["noise_scale"]),
+            heldout_fraction=float(s["heldout_fraction"]),
+            rng=np.random.default_rng(seed),
+        )
+        self._policy = result.policy
+        return dict(
+            env_steps=result.env_steps,
+            expert_queries=result.expert_queries,
+            gradient_steps=int(s["n_batches"]) * (int(s["rounds"]) + 1),
+            dart_rounds=result.rounds,
+            final_transitions=result.n_transitions,
+        )

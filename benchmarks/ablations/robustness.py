@@ -1,11 +1,15 @@
 """Robustness of the Hopper ablation's 50-demonstration fits on the paper's terrains (Fig. 4 protocol).
 
-Every saved model of :mod:`benchmarks.ablation_hopper` (``<run>/models/*.zip``, and BC's ``*.pt``) is evaluated on
+Every saved model of :mod:`benchmarks.ablations.hopper` (``<run>/models/*.zip``, and BC's ``*.pt``) is evaluated on
 flat ``Hopper-v4`` and the three ``sb3_rmbil/Hopper*`` terrains for 1000 steps with termination ignored
 (``sb3_rmbil.envs.IgnoreTermination``: a fallen robot keeps the +1 healthy bonus, as in the paper's v2 envs). Returns
 are normalized with the expert's and a uniform-random policy's returns measured here under the same protocol.
 
-Run ``python -m benchmarks.ablation_robustness --runs RUN [RUN ...] --episodes 20 --out FILE.json``.
+Every policy starts from the same initial states: the harness's robustness stream of training seed 0
+(:mod:`benchmarks.seeds`). Result files written before that used reset seed ``20_000``, the reference returns' random
+seed, and are kept as they were.
+
+Run ``python -m benchmarks.ablations.robustness --runs RUN [RUN ...] --episodes 20 --out FILE.json``.
 """
 
 from __future__ import annotations
@@ -21,20 +25,13 @@ import numpy as np
 import torch
 from stable_baselines3.common.policies import BasePolicy
 
-from benchmarks.methods import evaluate_returns, load_policy_state, make_policy
+from benchmarks.methods.evaluation import evaluate_returns, random_policy
+from benchmarks.methods.policies import load_policy_state, make_policy
+from benchmarks.seeds import ROBUST_EVAL_SEED, eval_seed
 from sb3_rmbil import RMBIL, experts
 
 ENVS = ("Hopper-v4", "sb3_rmbil/HopperUneven-v0", "sb3_rmbil/HopperSlope05-v0", "sb3_rmbil/HopperSlope10-v0")
 _CELL = re.compile(r"(?P<variant>.+)_(?P<kind>stochastic|deterministic)_(?P<n>\d+)demos_seed(?P<seed>\d+)")
-
-
-class _Uniform(BasePolicy):
-    """A uniform-random policy, for the reference return."""
-
-    def _predict(self, observation: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
-        low = torch.as_tensor(self.action_space.low)
-        high = torch.as_tensor(self.action_space.high)
-        return low + (high - low) * torch.rand(observation.shape[0], low.shape[0])
 
 
 class FallRecorder:
@@ -166,10 +163,9 @@ def main() -> None:
     if not (args.runs and args.out):
         parser.error("--runs and --out are required (or --table)")
     torch.set_num_threads(1)
-    env = gym.make("Hopper-v4")
     policies: dict[str, BasePolicy] = {
         "expert": experts.load("Hopper-v4"),
-        "random": _Uniform(env.observation_space, env.action_space),
+        "random": random_policy("Hopper-v4", ROBUST_EVAL_SEED),
     }
     for run in args.runs:
         for path in sorted(Path(run, "models").glob("*")):
@@ -183,7 +179,9 @@ def main() -> None:
         results[name] = {}
         for env_id in ENVS:
             recorder = FallRecorder()
-            returns, _ = evaluate_returns(policy, env_id, args.episodes, 20_000, ignore_termination=True, callback=recorder)
+            returns, _ = evaluate_returns(
+                policy, env_id, args.episodes, eval_seed(ROBUST_EVAL_SEED, 0), ignore_termination=True, callback=recorder
+            )
             results[name][env_id] = returns
             for field in fields:
                 recorded[field].setdefault(name, {})[env_id] = getattr(recorder, field)

@@ -2,7 +2,7 @@
 
 Example::
 
-    python -m benchmarks.train_expert --env Hopper-v4 --steps 1000000 --seed 0 --out /work/expert_runs/Hopper-v4
+    python -m benchmarks.experts.train --env Hopper-v4 --steps 1000000 --seed 0 --out /work/expert_runs/Hopper-v4
 
 The run folder receives ``final_model.zip`` / ``final_vecnormalize.pkl``, the best checkpoint found by periodic
 deterministic evaluation (``best_model.zip`` / ``best_vecnormalize.pkl``), ``evaluations.npz`` and ``run_info.json``
@@ -147,8 +147,9 @@ def rank_checkpoints(env_id: str, run_dir: str, n_episodes: int) -> list[dict[st
 
     import gymnasium as gym
 
-    from benchmarks.make_demos import rollout_episode
-    from sb3_rmbil.experts import export_sb3_model, load_from_files
+    from benchmarks.experts.export import export_sb3_model
+    from benchmarks.experts.make_demos import rollout_episode
+    from sb3_rmbil.experts import load_from_files
 
     th.set_num_threads(1)
     candidates = [(os.path.join(run_dir, "best_model.zip"), os.path.join(run_dir, "best_vecnormalize.pkl"), None)]
@@ -199,7 +200,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--run-info", default=None, help="run_info.json whose fields are copied into the shipped metadata")
     args = parser.parse_args(argv)
     if args.export is not None:
-        from sb3_rmbil.experts import export_sb3_model
+        from benchmarks.experts.export import export_sb3_model
 
         extra = {}
         if args.run_info is not None:

@@ -2,8 +2,8 @@
 
 Examples::
 
-    python -m benchmarks.make_demos --env Hopper-v4            # (re)write sb3_rmbil/data/demos/Hopper-v4_*
-    python -m benchmarks.make_demos --env Hopper-v4 --check    # regenerate in memory, compare with the shipped files
+    python -m benchmarks.experts.make_demos --env Hopper-v4            # (re)write sb3_rmbil/data/demos/Hopper-v4_*
+    python -m benchmarks.experts.make_demos --env Hopper-v4 --check    # regenerate in memory, compare with the shipped files
 
 Both demonstration kinds use the env's own random initial states from ``env.reset(seed=s)`` with ``s = 0, 1, ...``;
 episodes that terminate before the 1000-step time limit are rejected (their seeds are recorded). Stochastic

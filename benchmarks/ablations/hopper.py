@@ -1,19 +1,20 @@
 """Ablation of the options that make RMBIL imitate on Hopper-v4 (no interaction during training).
 
-Each cell is (variant, number of demonstrations, seed). Variants that share the dynamics settings share one trained
+Each cell is (variant, number of demonstrations, seed). Evaluation uses the harness's ``evaluate_returns`` on its
+demos-sweep stream (:mod:`benchmarks.seeds`; cells written before that used ``10_000 + seed``, which overlaps the
+reference returns' stream, and are kept as they were). Variants that share the dynamics settings share one trained
 Neural ODE and one CVAE per (n_demos, seed), cached under the run folder, so the table isolates the controller
 options. Every cell records its fit time, the diagnostics of :meth:`sb3_rmbil.RMBIL.diagnose` on held-out
 demonstrations, and the return over evaluation episodes (termination honoured, normalized with the shipped
 reference returns).
 
-Run ``python -m benchmarks.ablation_hopper --variants paper,ac --demos 50 --seeds 0 --episodes 50``. Finished cells
+Run ``python -m benchmarks.ablations.hopper --variants paper,ac --demos 50 --seeds 0 --episodes 50``. Finished cells
 are skipped; nothing already written is overwritten.
 """
 
 from __future__ import annotations
 
 import argparse
-import copy
 import dataclasses
 import json
 import time
@@ -23,10 +24,14 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
-from stable_baselines3.common.evaluation import evaluate_policy
-from stable_baselines3.common.vec_env import DummyVecEnv
+from stable_baselines3.common.policies import BasePolicy
 
-from sb3_rmbil import RMBIL, demos
+from benchmarks.methods.bc import BC_DEFAULTS, train_bc
+from benchmarks.methods.evaluation import evaluate_returns
+from benchmarks.methods.policies import save_policy_state
+from benchmarks.seeds import DEMOS_EVAL_SEED, eval_seed
+from sb3_rmbil import RMBIL, demos, diagnostics
+from sb3_rmbil.registry import Registry
 
 ENV_ID = "Hopper-v4"
 HELD_OUT = 5  # deterministic-kind episodes used for the diagnostics (never trained on)
@@ -44,34 +49,37 @@ BASE: dict[str, Any] = dict(
 DEFAULT: dict[str, Any] = dict(action_consistency=1.0, sigma_x=0.01, noise_mode="every_step")
 
 #: The variants: overrides of the controller phases (the keys of ``DYNAMICS_KEYS`` fork the cached dynamics).
-VARIANTS: dict[str, dict[str, Any]] = {
-    # The paper's procedure at CPU size: K_n = 0.1, tau = 10, every-step noise 0.25 (Table 3).
-    # Every variant sets action_consistency explicitly: a cached model carries the preset of the day it was saved.
-    "paper": dict(sigma_x=0.25, noise_mode="every_step", action_consistency=0.0),
-    "mbil": dict(sigma_x=0.0, action_consistency=0.0),
-    # (f) action consistency (beyond the paper): + ||pi(K_n (x_{t+1} - x_t), x_t) - u_t||^2 on the expert's states.
-    "ac": dict(action_consistency=1.0, sigma_x=0.0),
-    "ac+noise": dict(action_consistency=1.0, sigma_x=0.05, noise_mode="every_step"),
-    "ac+noise0.25": dict(action_consistency=1.0, sigma_x=0.25, noise_mode="every_step"),
-    "ac+noise0.01": dict(action_consistency=1.0, sigma_x=0.01, noise_mode="every_step"),
-    "ac+obsnoise": dict(action_consistency=1.0, sigma_x=0.05, noise_mode="every_step", noise_target="observation"),
-    # (c) references that lead back onto the demonstrations: noise on the CVAE's condition.
-    "ac+gen": dict(action_consistency=1.0, sigma_x=0.0, generator_noise=0.1),
-    # The options below are each one change to the default preset (ac+noise0.01).
-    # MBIL with the default preset and the robust phase's 15 epochs given to the controller phase instead, so that
-    # it trains as long as RMBIL: the fair "noise injection matters" comparison.
-    "ac+40ep": dict(action_consistency=1.0, sigma_x=0.0, controller_epochs=40),
-    # (a) structured input-affine dynamics a(x) + G(x) u.
-    "default+affine": dict(DEFAULT, dynamics_structure="input_affine"),
-    # (b) a longer controller horizon, reached through a curriculum (1 -> 25 over the first 10 epochs).
-    "default+tau25c": dict(DEFAULT, horizon=25, horizon_curriculum=10),
-    # (c) references that lead back onto the demonstrations.
-    "default+gen": dict(DEFAULT, generator_noise=0.1),
-    # (d) K_n = 1 at training.
-    "default+K1": dict(DEFAULT, gain=1.0),
-    # (e) decoupled weight decay on the dynamics.
-    "default+wd": dict(DEFAULT, dynamics_weight_decay=0.1),
-}
+VARIANTS: Registry[dict[str, Any]] = Registry(
+    "ablation variant",
+    {
+        # The paper's procedure at CPU size: K_n = 0.1, tau = 10, every-step noise 0.25 (Table 3).
+        # Every variant sets action_consistency explicitly: a cached model carries the preset of the day it was saved.
+        "paper": dict(sigma_x=0.25, noise_mode="every_step", action_consistency=0.0),
+        "mbil": dict(sigma_x=0.0, action_consistency=0.0),
+        # (f) action consistency (beyond the paper): + ||pi(K_n (x_{t+1} - x_t), x_t) - u_t||^2 on the expert's states.
+        "ac": dict(action_consistency=1.0, sigma_x=0.0),
+        "ac+noise": dict(action_consistency=1.0, sigma_x=0.05, noise_mode="every_step"),
+        "ac+noise0.25": dict(action_consistency=1.0, sigma_x=0.25, noise_mode="every_step"),
+        "ac+noise0.01": dict(action_consistency=1.0, sigma_x=0.01, noise_mode="every_step"),
+        "ac+obsnoise": dict(action_consistency=1.0, sigma_x=0.05, noise_mode="every_step", noise_target="observation"),
+        # (c) references that lead back onto the demonstrations: noise on the CVAE's condition.
+        "ac+gen": dict(action_consistency=1.0, sigma_x=0.0, generator_noise=0.1),
+        # The options below are each one change to the default preset (ac+noise0.01).
+        # MBIL with the default preset and the robust phase's 15 epochs given to the controller phase instead, so that
+        # it trains as long as RMBIL: the fair "noise injection matters" comparison.
+        "ac+40ep": dict(action_consistency=1.0, sigma_x=0.0, controller_epochs=40),
+        # (a) structured input-affine dynamics a(x) + G(x) u.
+        "default+affine": dict(DEFAULT, dynamics_structure="input_affine"),
+        # (b) a longer controller horizon, reached through a curriculum (1 -> 25 over the first 10 epochs).
+        "default+tau25c": dict(DEFAULT, horizon=25, horizon_curriculum=10),
+        # (c) references that lead back onto the demonstrations.
+        "default+gen": dict(DEFAULT, generator_noise=0.1),
+        # (d) K_n = 1 at training.
+        "default+K1": dict(DEFAULT, gain=1.0),
+        # (e) decoupled weight decay on the dynamics.
+        "default+wd": dict(DEFAULT, dynamics_weight_decay=0.1),
+    },
+)
 CONTROLLER = dict(controller_epochs=25, robust_epochs=15)
 #: Variant keys that need their own Neural ODE (and CVAE), with the defaults they fork from.
 DYNAMICS_KEYS: dict[str, Any] = dict(dynamics_structure="mlp", dynamics_weight_decay=0.0)
@@ -79,13 +87,9 @@ DYNAMICS_KEYS: dict[str, Any] = dict(dynamics_structure="mlp", dynamics_weight_d
 GENERATOR_KEYS = ("generator_noise", "latent_dim", "kl_weight")
 
 
-def _evaluate(model: RMBIL, episodes: int, seed: int, gain: float | None = None) -> list[float]:
-    venv = DummyVecEnv([lambda: gym.make(ENV_ID)])
-    venv.seed(seed)
-    if gain is not None:
-        model.policy.gain = gain
-    returns, _ = evaluate_policy(model.policy, venv, n_eval_episodes=episodes, return_episode_rewards=True, warn=False)
-    return [float(r) for r in returns]
+def _evaluate(policy: BasePolicy, episodes: int, seed: int) -> list[float]:
+    """Per-episode returns on the harness's demos-sweep evaluation stream of training seed ``seed``."""
+    return evaluate_returns(policy, ENV_ID, episodes, eval_seed(DEMOS_EVAL_SEED, seed))[0]
 
 
 def _spaces(env: gym.Env) -> dict[str, Any]:
@@ -123,8 +127,6 @@ def _returns_record(returns: list[float]) -> dict[str, Any]:
 
 def run_bc_cell(n_demos: int, seed: int, episodes: int, kind: str, save_to: Path | None) -> dict[str, Any]:
     """The BC baseline of the harness (imitation's BC, 4 x 320 ELU) on the same demonstrations."""
-    from benchmarks.methods import BC_DEFAULTS, save_policy_state, train_bc
-
     env = gym.make(ENV_ID)
     start = time.perf_counter()
     policy = train_bc(
@@ -134,9 +136,7 @@ def run_bc_cell(n_demos: int, seed: int, episodes: int, kind: str, save_to: Path
     if save_to is not None:
         save_to.parent.mkdir(parents=True, exist_ok=True)
         save_policy_state(policy, save_to.with_name(save_to.name.removesuffix(".zip") + ".pt"))
-    venv = DummyVecEnv([lambda: gym.make(ENV_ID)])
-    venv.seed(10_000 + seed)
-    returns, _ = evaluate_policy(policy, venv, n_eval_episodes=episodes, return_episode_rewards=True, warn=False)
+    returns = _evaluate(policy, episodes, seed)
     return {
         "variant": "bc",
         "n_demos": n_demos,
@@ -160,12 +160,7 @@ def run_cell(
     overrides = {**CONTROLLER, **VARIANTS[variant]}
     dyn = {key: overrides.pop(key, default) for key, default in DYNAMICS_KEYS.items()}
     base, dyn_seconds = _dynamics(run, n_demos, seed, dyn, trajs, env)
-    model = copy.deepcopy(base)
-    model.config = dataclasses.replace(model.config, **overrides)
-    if overrides.get("gain") is not None:
-        model.controller.nu_scale.mul_(overrides["gain"] / base.config.gain)
-    if overrides.get("horizon") is not None:
-        model.set_demonstrations(trajs)
+    model = base.with_settings(**overrides)  # rescales the controller's input for a new gain, rebuilds windows
     torch.manual_seed(seed)
     start = time.perf_counter()
     if any(key in overrides for key in GENERATOR_KEYS):
@@ -176,7 +171,7 @@ def run_cell(
     ctrl_seconds = time.perf_counter() - start
     if save_to is not None:
         model.save(save_to)
-    diag = model.diagnose(held_out, env)
+    diag = diagnostics.diagnose(model, held_out, env)
     record: dict[str, Any] = {
         "variant": variant,
         "n_demos": n_demos,
@@ -190,7 +185,8 @@ def run_cell(
         "returns": {},
     }
     for gain in (model.config.gain, 1.0, 10.0):
-        record["returns"][str(gain)] = _returns_record(_evaluate(model, episodes, 10_000 + seed, gain))
+        model.policy.gain = gain
+        record["returns"][str(gain)] = _returns_record(_evaluate(model.policy, episodes, seed))
     return record
 
 
@@ -256,8 +252,11 @@ def main() -> None:
     for n_demos in [int(n) for n in args.demos.split(",")]:
         for seed in [int(s) for s in args.seeds.split(",")]:
             for variant in args.variants.split(","):
-                if variant not in VARIANTS and variant != "bc":
-                    raise SystemExit(f"Unknown variant {variant!r}; valid: {sorted(VARIANTS)}")
+                if variant != "bc":
+                    try:
+                        VARIANTS.check(variant)
+                    except ValueError as err:
+                        raise SystemExit(f"error: {err}") from None
                 cell = run / "cells" / f"{variant}_{args.kind}_{n_demos}demos_seed{seed}.json"
                 if cell.exists():
                     continue

@@ -1,0 +1,99 @@
+"""The demonstrations sweep (paper Fig. 3): normalized return against the number of demonstrations."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tqdm
+
+from benchmarks.harness.cells import ensure_fit, evaluate_variants, fit_summary
+from benchmarks.harness.config import HarnessConfig
+from benchmarks.harness.storage import env_tag, read_json, replace_file, write_cell
+from benchmarks.reporting import plotting
+from benchmarks.reporting.tables import aggregate, demos_markdown, to_csv
+from benchmarks.seeds import DEMOS_EVAL_SEED
+from sb3_rmbil import demos
+
+
+def demos_cell_path(config: HarnessConfig, env_id: str, method: str, n_demos: int, seed: int) -> Path:
+    """File of one cell of the demonstrations sweep."""
+    return config.run_dir / "demos" / "cells" / env_tag(env_id) / method / f"n{n_demos}_s{seed}.json"
+
+
+def run_demos(
+    config: HarnessConfig, envs: Sequence[str], methods: Sequence[str], n_demos_list: Sequence[int], seeds: Sequence[int]
+) -> dict[str, Path]:
+    """The demonstrations sweep (Fig. 3): fits and evaluates every missing cell, then rebuilds the summaries.
+
+    Returns:
+        Paths of the summary files.
+    """
+    cells = [(e, m, n, s) for e in envs for n in n_demos_list for m in methods for s in seeds]
+    bar = tqdm.tqdm(cells, desc="demos sweep", unit="cell", disable=not config.progress)
+    for env_id, method, n, seed in bar:
+        path = demos_cell_path(config, env_id, method, n, seed)
+        if path.exists():
+            continue
+        bar.set_postfix_str(f"{env_id} {method} n={n} seed={seed}")
+        learner, info = ensure_fit(config, env_id, method, n, seed)
+        start = time.perf_counter()
+        eval_seed = DEMOS_EVAL_SEED + 1000 * seed
+        variants = evaluate_variants(learner, "demos", env_id, config.eval_episodes, eval_seed, config)
+        write_cell(
+            path,
+            dict(
+                experiment="demos",
+                env_id=env_id,
+                method=method,
+                n_demos=n,
+                seed=seed,
+                eval_seed=eval_seed,
+                termination="honoured",
+                eval_seconds=time.perf_counter() - start,
+                fit=fit_summary(info),
+                variants=variants,
+            ),
+        )
+    return summarize_demos(config)
+
+
+def _cells(root: Path) -> list[dict[str, Any]]:
+    return [read_json(p) for p in sorted(root.glob("cells/**/*.json"))] if root.exists() else []
+
+
+def summarize_demos(config: HarnessConfig) -> dict[str, Path]:
+    """Writes ``demos/returns.csv``, ``demos/table.md`` and ``demos/plot.png`` from every demos cell of the run."""
+    root = config.run_dir / "demos"
+    cells = _cells(root)
+    if not cells:
+        return {}
+    records = []
+    for c in cells:
+        for variant, res in c["variants"].items():
+            normalized = demos.normalize_return(c["env_id"], res["returns"], "honoured")
+            for i, (ret, length, norm) in enumerate(
+                zip(res["returns"], res["lengths"], np.atleast_1d(normalized), strict=True)
+            ):
+                records.append(
+                    dict(
+                        experiment="demos",
+                        env_id=c["env_id"],
+                        method=c["method"],
+                        variant=variant,
+                        n_demos=c["n_demos"],
+                        seed=c["seed"],
+                        episode=i,
+                        eval_seed=c["eval_seed"],
+                        **{"return": ret, "length": length, "normalized": float(norm)},
+                    )
+                )
+    paths = dict(csv=root / "returns.csv", table=root / "table.md", plot=root / "plot.png")
+    replace_file(paths["csv"], to_csv(records))
+    rows = aggregate(cells, records, group=("env_id", "variant", "n_demos"))
+    replace_file(paths["table"], demos_markdown(rows))
+    plotting.plot_demos(rows, paths["plot"])
+    return paths

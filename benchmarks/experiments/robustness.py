@@ -1,0 +1,147 @@
+"""The robustness experiment (paper Fig. 4): the 50-demonstration policies on the flat env and the terrains, with
+termination ignored.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tqdm
+
+from benchmarks import methods as M
+from benchmarks.experiments.demos import _cells
+from benchmarks.harness.cells import ensure_fit, evaluate_variants, fit_summary
+from benchmarks.harness.config import HarnessConfig
+from benchmarks.harness.storage import env_tag, replace_file, write_cell
+from benchmarks.reporting import plotting
+from benchmarks.reporting.tables import aggregate, robustness_markdown, to_csv
+from benchmarks.seeds import ROBUST_EVAL_SEED
+from sb3_rmbil import demos, experts
+from sb3_rmbil.envs import TERRAIN_ENV_IDS
+
+
+def terrains_for(env_id: str) -> list[str]:
+    """The flat env itself, then the ``sb3_rmbil/*`` terrains built on it (none for HalfCheetah)."""
+    base = env_id.split("-")[0]
+    return [env_id] + [t for t, kw in TERRAIN_ENV_IDS.items() if kw["base_env"] == base]
+
+
+def robust_cell_path(config: HarnessConfig, terrain: str, method: str, seed: int | None) -> Path:
+    """File of one robustness cell (``seed=None``: a reference policy, ``method`` ``_expert`` / ``_random``)."""
+    name = "ref.json" if seed is None else f"s{seed}.json"
+    return config.run_dir / "robustness" / "cells" / env_tag(terrain) / method / name
+
+
+def run_robustness(
+    config: HarnessConfig, envs: Sequence[str], methods: Sequence[str], seeds: Sequence[int]
+) -> dict[str, Path]:
+    """The robustness experiment (Fig. 4).
+
+    For each env: the policies fitted on ``robust_demos`` demonstrations (reusing the demos sweep's fits when present)
+    and the expert and a uniform-random policy, each on the flat env and every terrain, ``robust_episodes`` episodes of
+    ``robust_steps`` steps with termination ignored.
+
+    Returns:
+        Paths of the summary files.
+    """
+    jobs: list[tuple[str, str, str, int | None]] = []
+    for env_id in envs:
+        terrains = terrains_for(env_id)
+        if len(terrains) == 1:
+            tqdm.tqdm.write(f"robustness: no sb3_rmbil terrains are built on {env_id}; evaluating the flat env only.")
+        for terrain in terrains:
+            jobs += [(env_id, terrain, ref, None) for ref in ("_expert", "_random")]
+            jobs += [(env_id, terrain, m, s) for m in methods for s in seeds]
+    bar = tqdm.tqdm(jobs, desc="robustness", unit="cell", disable=not config.progress)
+    for env_id, terrain, method, seed in bar:
+        path = robust_cell_path(config, terrain, method, seed)
+        if path.exists():
+            continue
+        bar.set_postfix_str(f"{terrain} {method} seed={seed}")
+        eval_seed = ROBUST_EVAL_SEED + 1000 * (seed or 0)
+        start = time.perf_counter()
+        kwargs = dict(ignore_termination=True, max_episode_steps=config.robust_steps)
+        if seed is None:
+            policy = _reference_policy(env_id, method, eval_seed)
+            returns, lengths = M.evaluate_returns(
+                policy, terrain, config.robust_episodes, eval_seed, n_envs=config.eval_envs, **kwargs
+            )
+            variants, fit = {method.lstrip("_"): dict(returns=returns, lengths=lengths)}, {}
+        else:
+            learner, info = ensure_fit(config, env_id, method, config.robust_demos, seed)
+            variants = evaluate_variants(learner, "robustness", terrain, config.robust_episodes, eval_seed, config, **kwargs)
+            fit = fit_summary(info)
+        write_cell(
+            path,
+            dict(
+                experiment="robustness",
+                env_id=env_id,
+                terrain=terrain,
+                method=method,
+                n_demos=config.robust_demos if seed is not None else None,
+                seed=seed,
+                eval_seed=eval_seed,
+                termination="ignored (sb3_rmbil.envs.IgnoreTermination: +1 healthy bonus kept)",
+                episode_steps=config.robust_steps,
+                eval_seconds=time.perf_counter() - start,
+                fit=fit,
+                variants=variants,
+            ),
+        )
+    return summarize_robustness(config)
+
+
+def _reference_policy(env_id: str, which: str, seed: int) -> Any:
+    return experts.load(env_id) if which == "_expert" else M.random_policy(env_id, seed)
+
+
+def summarize_robustness(config: HarnessConfig) -> dict[str, Path]:
+    """Writes ``robustness/returns.csv``, ``table.md`` and ``plot.png`` from every robustness cell of the run.
+
+    Two normalizations: ``normalized`` uses the shipped ``"ignored"`` reference of the flat env
+    (``sb3_rmbil.demos.normalize_return``), ``normalized_measured`` the expert and random policies measured by this
+    run on the flat env under the same protocol as the learners (IgnoreTermination, +1 bonus kept).
+    """
+    root = config.run_dir / "robustness"
+    cells = _cells(root)
+    if not cells:
+        return {}
+    measured: dict[str, dict[str, float]] = {}
+    for c in cells:
+        if c["seed"] is None and c["terrain"] == c["env_id"]:
+            name = c["method"].lstrip("_")
+            measured.setdefault(c["env_id"], {})[name] = float(np.mean(c["variants"][name]["returns"]))
+    records = []
+    for c in cells:
+        ref = measured.get(c["env_id"], {})
+        for variant, res in c["variants"].items():
+            normalized = np.atleast_1d(demos.normalize_return(c["env_id"], res["returns"], "ignored"))
+            for i, (ret, length, norm) in enumerate(zip(res["returns"], res["lengths"], normalized, strict=True)):
+                nm = (ret - ref["random"]) / (ref["expert"] - ref["random"]) if {"expert", "random"} <= set(ref) else math.nan
+                records.append(
+                    dict(
+                        experiment="robustness",
+                        env_id=c["env_id"],
+                        terrain=c["terrain"],
+                        method=c["method"].lstrip("_"),
+                        variant=variant,
+                        n_demos=c["n_demos"],
+                        seed=c["seed"] if c["seed"] is not None else "",
+                        episode=i,
+                        eval_seed=c["eval_seed"],
+                        **{"return": ret, "length": length, "normalized": float(norm), "normalized_measured": nm},
+                    )
+                )
+    for c in cells:
+        c["method"] = c["method"].lstrip("_")
+    paths = dict(csv=root / "returns.csv", table=root / "table.md", plot=root / "plot.png")
+    replace_file(paths["csv"], to_csv(records))
+    rows = aggregate(cells, records, group=("env_id", "terrain", "variant"))
+    replace_file(paths["table"], robustness_markdown(rows, measured))
+    plotting.plot_robustness(rows, paths["plot"])
+    return paths

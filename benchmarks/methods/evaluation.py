@@ -1,0 +1,104 @@
+"""Evaluation shared by every method and experiment: per-episode returns with SB3's ``evaluate_policy``, the env's
+spaces, a uniform-random reference policy, and ``predict`` latency.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from imitation.data import types
+from imitation.policies.base import RandomPolicy
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from sb3_rmbil.envs import IgnoreTermination
+
+
+def evaluate_returns(
+    policy: BasePolicy,
+    env_id: str,
+    n_episodes: int,
+    seed: int,
+    *,
+    ignore_termination: bool = False,
+    max_episode_steps: int | None = None,
+    n_envs: int = 10,
+    callback: Callable[[dict[str, Any], dict[str, Any]], None] | None = None,
+) -> tuple[list[float], list[int]]:
+    """Per-episode returns and lengths of ``policy`` (deterministic) with SB3's ``evaluate_policy``.
+
+    Args:
+        policy: Any SB3 policy.
+        env_id: Gymnasium id.
+        n_episodes: Episodes to run.
+        seed: Seed of the first reset of sub-env 0 (sub-env ``i`` gets ``seed + i``); the same seed gives the same
+            initial states.
+        ignore_termination: Wrap in ``sb3_rmbil.envs.IgnoreTermination`` (episodes run to the time limit, falls keep
+            the +1 healthy bonus).
+        max_episode_steps: Time limit (None: the env's own).
+        n_envs: Sub-envs stepped together (batched ``predict``); SB3 spreads the episodes over them without bias.
+        callback: Passed to ``evaluate_policy``: called after every counted step of every sub-env with its locals.
+    """
+
+    def make() -> gym.Env:
+        env = gym.make(env_id, max_episode_steps=max_episode_steps)
+        if ignore_termination:
+            env = IgnoreTermination(env)
+        return Monitor(env)  # outermost, so it sees the episode as the evaluation does
+
+    venv = DummyVecEnv([make] * max(1, min(n_envs, n_episodes)))
+    venv.seed(seed)
+    try:
+        returns, lengths = evaluate_policy(
+            policy,
+            venv,
+            n_eval_episodes=n_episodes,
+            deterministic=True,
+            return_episode_rewards=True,
+            warn=False,
+            callback=callback,
+        )
+    finally:
+        venv.close()
+    return [float(r) for r in returns], [int(n) for n in lengths]
+
+
+def env_spaces(env_id: str) -> tuple[spaces.Box, spaces.Box, float]:
+    """Observation space, action space and sample period (``env.unwrapped.dt``) of ``env_id``."""
+    env = gym.make(env_id)
+    try:
+        return env.observation_space, env.action_space, float(env.unwrapped.dt)
+    finally:
+        env.close()
+
+
+def random_policy(env_id: str, seed: int) -> RandomPolicy:
+    """A uniform-random policy over ``env_id``'s action space (imitation's ``RandomPolicy``), its sampler seeded."""
+    obs_space, act_space, _ = env_spaces(env_id)
+    act_space.seed(seed)
+    return RandomPolicy(obs_space, act_space)
+
+
+def predict_latency_us(policy: BasePolicy, observation: np.ndarray, repeats: int = 200, warmup: int = 20) -> float:
+    """Median wall-clock of ``policy.predict`` on one observation, deterministic, in microseconds."""
+    obs = np.asarray(observation, dtype=np.float32)
+    for _ in range(warmup):
+        policy.predict(obs, deterministic=True)
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        policy.predict(obs, deterministic=True)
+        times.append(time.perf_counter() - start)
+    return float(np.median(times) * 1e6)
+
+
+def n_transitions(demos: Sequence[types.Trajectory]) -> int:
+    """Number of state-action pairs in ``demos``."""
+    return int(sum(len(t.acts) for t in demos))

@@ -1,0 +1,173 @@
+"""RMBIL and MBIL in the harness: one fit evaluated at several gains, and MBIL that starts from RMBIL's Neural ODE."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+from stable_baselines3.common.policies import BasePolicy
+
+from benchmarks.methods.base import Learner
+from benchmarks.methods.evaluation import env_spaces
+from sb3_rmbil import RMBIL
+from sb3_rmbil.presets import make_config
+
+
+def _gain_label(gain: float) -> str:
+    return f"K={gain:g}"
+
+
+class RMBILLearner(Learner):
+    """RMBIL (``sb3_rmbil.RMBIL``), evaluated at several feedback gains ``K_n`` from one fit.
+
+    Settings:
+        preset: RMBIL preset name (``sb3_rmbil.presets.PRESETS``).
+        overrides: Hyperparameter overrides (fields of ``sb3_rmbil.presets.RMBILConfig``).
+        eval_gains: ``K_n`` values set at inference (``model.policy.gain = k``); one variant each, named
+            ``rmbil[K=k]``. With a single gain the variant is just ``rmbil``.
+        device: Torch device.
+    """
+
+    name = "rmbil"
+    defaults: ClassVar[dict[str, Any]] = dict(preset="default", overrides={}, eval_gains=[0.1, 1.0, 10.0], device="cpu")
+
+    def _overrides(self) -> dict[str, Any]:
+        return {k: tuple(v) if isinstance(v, list) else v for k, v in self.settings["overrides"].items()}
+
+    def _make_model(self, demos, env_id, seed, logger) -> RMBIL:
+        obs_space, act_space, dt = env_spaces(env_id)
+        return RMBIL(
+            demos,
+            observation_space=obs_space,
+            action_space=act_space,
+            rng=np.random.default_rng(seed),
+            device=self.settings["device"],
+            custom_logger=logger,
+            preset=self.settings["preset"],
+            sample_period=dt,
+            **self._overrides(),
+        )
+
+    def _fit_info(self) -> dict[str, Any]:
+        return dict(
+            sample_period=self.model.sample_period,
+            rmbil_config=self.model.config.to_dict(),
+            phases=[dataclasses.asdict(r) for r in self.model.history],
+        )
+
+    def _fit(self, demos, env_id, seed, *, logger, progress_bar) -> dict[str, Any]:
+        self.model = self._make_model(demos, env_id, seed, logger)
+        self.model.learn(progress_bar=progress_bar)
+        self._policy = self.model.policy
+        return self._fit_info()
+
+    def _gains(self) -> list[float]:
+        gains = self.settings["eval_gains"]
+        return [float(self.model.config.gain)] if gains is None else [float(g) for g in gains]
+
+    def variants(self, purpose: str = "demos") -> Iterator[tuple[str, BasePolicy]]:
+        """One variant per gain of ``eval_gains``; the policy's gain is restored afterwards."""
+        del purpose
+        gains = self._gains()
+        saved = self.model.policy.gain
+        try:
+            for gain in gains:
+                self.model.policy.gain = gain
+                yield (self.name if len(gains) == 1 else f"{self.name}[{_gain_label(gain)}]"), self.model.policy
+        finally:
+            self.model.policy.gain = saved
+
+    def save(self, directory: str | Path) -> None:
+        """Writes ``rmbil.zip`` (``RMBIL.save``: hyperparameters, spaces and all weights, the dynamics included)."""
+        self.model.save(Path(directory) / "rmbil.zip")
+
+    def _load(self, directory: Path, env_id: str) -> None:
+        self.model = RMBIL.load(directory / "rmbil.zip", device=self.settings["device"])
+        self._policy = self.model.policy
+
+
+class MBILLearner(RMBILLearner):
+    """MBIL: RMBIL without noise injection, ``RMBIL(..., sigma_x=0)`` (phase 3 is skipped).
+
+    Settings are RMBIL's, plus:
+
+    * ``equalize_epochs``: when True (the default), the controller phase gets the robust phase's epochs too
+      (``controller_epochs += robust_epochs``), so MBIL and RMBIL train the controller for the same number of epochs
+      and the comparison isolates the noise. On Hopper this matters: with 15 fewer epochs MBIL reached 0.82
+      normalized, with the same epochs 0.97 (``benchmarks/results/ablation_hopper``, variants ``ac`` and ``ac+40ep``).
+      False gives the plain ``sigma_x=0`` ablation.
+    * ``reuse_dynamics``: when True (the default), the harness first fits (or loads) the ``rmbil`` cell with the same
+      env, demonstrations and seed, and MBIL starts from its Neural ODE instead of training its own (phase 1 is
+      ``reused`` in MBIL's phases; ``dynamics_from`` in the info names the fit it came from). Trained alone, the
+      model would be the same one: same data, same seed, same phase-1 settings (``RMBIL.from_parts`` checks them).
+      The pair then differs only in the controller's training, which is what the comparison is about, and MBIL costs
+      half as much. Its ``fit_seconds`` still counts the reused phase (``own_fit_seconds`` without it). Without a
+      companion (``Learner.fit`` called directly) MBIL trains its own dynamics.
+
+    ``eval_gains`` defaults to the training gain only.
+    """
+
+    name = "mbil"
+    defaults: ClassVar[dict[str, Any]] = dict(
+        preset="default", overrides={}, eval_gains=None, device="cpu", equalize_epochs=True, reuse_dynamics=True
+    )
+
+    def __init__(self, **settings: Any) -> None:
+        super().__init__(**settings)
+        self._donor: tuple[RMBIL, dict[str, Any], str] | None = None
+
+    def _overrides(self) -> dict[str, Any]:
+        overrides = {**super()._overrides(), "sigma_x": 0.0}
+        if self.settings["equalize_epochs"]:
+            cfg = make_config(self.settings["preset"], **{k: v for k, v in overrides.items() if k != "sigma_x"})
+            overrides["controller_epochs"] = cfg.controller_epochs + cfg.robust_epochs
+        return overrides
+
+    def companion(self) -> str | None:
+        """``"rmbil"`` with ``reuse_dynamics``: MBIL starts from that cell's Neural ODE."""
+        return "rmbil" if self.settings["reuse_dynamics"] else None
+
+    def use_companion(self, learner: Learner, info: dict[str, Any], directory: str | Path) -> None:
+        """Takes the Neural ODE of a finished RMBIL fit of the same cell (checked by :meth:`sb3_rmbil.RMBIL.from_parts`).
+
+        Raises:
+            TypeError: If ``learner`` is not a fitted RMBIL learner.
+        """
+        if not isinstance(learner, RMBILLearner) or not hasattr(learner, "model"):
+            raise TypeError(f"mbil reuses the dynamics of a fitted rmbil learner, got {type(learner).__name__}.")
+        self._donor = (learner.model, info, str(directory))
+
+    def _fit(self, demos, env_id, seed, *, logger, progress_bar) -> dict[str, Any]:
+        if self._donor is None:
+            return {**super()._fit(demos, env_id, seed, logger=logger, progress_bar=progress_bar), "dynamics_from": None}
+        donor, donor_info, directory = self._donor
+        obs_space, act_space, dt = env_spaces(env_id)
+        try:
+            self.model = RMBIL.from_parts(
+                demos,
+                dynamics_from=donor,
+                observation_space=obs_space,
+                action_space=act_space,
+                rng=np.random.default_rng(seed),
+                device=self.settings["device"],
+                custom_logger=logger,
+                preset=self.settings["preset"],
+                sample_period=dt,
+                **self._overrides(),
+            )
+        except ValueError as err:
+            raise ValueError(
+                f"mbil cannot reuse the Neural ODE of the rmbil fit in {directory}: {err} Give both methods the same "
+                "RMBIL configuration and cell, or set reuse_dynamics=False for mbil."
+            ) from None
+        self.model.learn(progress_bar=progress_bar)  # phase 1 is recorded as "reused"
+        self._policy = self.model.policy
+        donor_phase = next(p for p in donor_info["phases"] if p["phase"] == "dynamics")
+        return dict(
+            self._fit_info(),
+            dynamics_from=dict(fit=directory, phase=donor_phase),
+            reused_seconds=float(donor_phase["seconds"]),
+        )

@@ -1,0 +1,202 @@
+"""The training loop shared by RMBIL's phases (Algorithm 1): epochs of batches, schedule, tolerance stop, divergence guard.
+
+Each phase of :class:`~sb3_rmbil.rmbil.RMBIL` (dynamics, controller, robust refinement, generator) is described by a
+:class:`Phase` (what to train, on which windows, with which loss) and run by :class:`PhaseRunner`, which owns what the
+phases share: the epoch structure and learning-rate schedule of the configuration, the random generator, the logger
+and the count of logged epochs. A finished phase is a :class:`PhaseResult`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import dataclasses
+import time
+import warnings
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+
+import torch
+import tqdm
+from imitation.util import logger as imit_logger
+from torch import nn
+
+from sb3_rmbil.presets import RMBILConfig
+
+#: A phase is stopped as diverged when its epoch loss exceeds this multiple of its first epoch's loss.
+DIVERGENCE_FACTOR = 1e3
+
+#: The loss of one batch of training indices (a scalar tensor).
+LossFn = Callable[[torch.Tensor], torch.Tensor]
+
+
+@dataclass
+class PhaseResult:
+    """What one training phase did.
+
+    Attributes:
+        phase: ``"dynamics"``, ``"controller"``, ``"robust"`` or ``"generator"``.
+        epochs: Epochs completed.
+        loss: Epoch-mean loss of the last good epoch (``nan`` if none).
+        status: ``"converged"`` (loss below tolerance), ``"max_epochs"``, ``"diverged"``, ``"skipped"`` or
+            ``"reused"`` (the part came trained from another model, see :meth:`sb3_rmbil.RMBIL.from_parts`).
+        seconds: Wall-clock time.
+        batches: Gradient steps taken.
+        metrics: Last logged diagnostics of the phase.
+    """
+
+    phase: str
+    epochs: int
+    loss: float
+    status: str
+    seconds: float
+    batches: int
+    metrics: dict[str, float] = dataclasses.field(default_factory=dict)
+
+
+@dataclass
+class Phase:
+    """One phase to run.
+
+    Attributes:
+        name: The phase's name (``"dynamics"``, ...): its progress bar, log keys and :class:`PhaseResult`.
+        module: The network trained (its parameters that require gradients).
+        lr: Initial learning rate.
+        n_epochs: Epoch cap; 0 skips the phase.
+        tol: Stop as soon as an epoch-mean loss is below this (Algorithm 1's ``epsilon``).
+        indices: The training items (window starts or transition indices) that batches are drawn from.
+        loss_fn: Loss of a batch of indices.
+        diagnostics: Measured after every epoch and logged (optional).
+        on_epoch: Called with the epoch number before each epoch (the controller's horizon curriculum).
+        may_stop: Whether the tolerance may end the phase now (False mid-curriculum).
+        weight_decay: Decoupled weight decay (AdamW) when > 0, else Adam.
+    """
+
+    name: str
+    module: nn.Module
+    lr: float
+    n_epochs: int
+    tol: float
+    indices: torch.Tensor
+    loss_fn: LossFn
+    diagnostics: Callable[[], dict[str, float]] | None = None
+    on_epoch: Callable[[int], None] | None = None
+    may_stop: Callable[[], bool] = lambda: True
+    weight_decay: float = 0.0
+
+
+class PhaseRunner:
+    """Runs :class:`Phase` objects; keeps the batch generator and the count of logged epochs across phases.
+
+    Args:
+        generator: Torch generator of the batch draws.
+    """
+
+    def __init__(self, generator: torch.Generator) -> None:
+        self.generator = generator
+        self.logged_epochs = 0
+        self.logger: imit_logger.HierarchicalLogger | None = None
+
+    def _picks(self, cfg: RMBILConfig, n: int, device: torch.device) -> torch.Tensor:
+        if cfg.windows_per_epoch is not None:
+            return torch.randint(n, (cfg.windows_per_epoch,), generator=self.generator, device=device)
+        return torch.randperm(n, generator=self.generator, device=device)
+
+    def run(
+        self, phase: Phase, cfg: RMBILConfig, logger: imit_logger.HierarchicalLogger, progress_bar: bool = True
+    ) -> PhaseResult:
+        """Trains ``phase.module``; on divergence restores the weights of the last good epoch and warns.
+
+        Args:
+            phase: What to train.
+            cfg: Batch size, ``windows_per_epoch``, learning-rate decay and gradient clipping come from here.
+            logger: Per-epoch losses and diagnostics are recorded under ``rmbil/...`` and dumped once per epoch.
+            progress_bar: Show one tqdm bar for the phase.
+
+        Returns:
+            The phase's :class:`PhaseResult`.
+        """
+        start = time.perf_counter()
+        self.logger = logger
+        if phase.n_epochs <= 0:
+            return PhaseResult(phase.name, 0, float("nan"), "skipped", 0.0, 0)
+        params = [p for p in phase.module.parameters() if p.requires_grad]
+        if phase.weight_decay:
+            optimizer: torch.optim.Optimizer = torch.optim.AdamW(params, lr=phase.lr, weight_decay=phase.weight_decay)
+        else:
+            optimizer = torch.optim.Adam(params, lr=phase.lr)
+        scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=cfg.lr_decay_every, gamma=cfg.lr_decay)
+        good_state = copy.deepcopy(phase.module.state_dict())
+        first_loss, last_loss, status, batches, metrics, epochs_done = None, float("nan"), "max_epochs", 0, {}, 0
+        bar = tqdm.trange(phase.n_epochs, desc=f"RMBIL {phase.name}", disable=not progress_bar, leave=False)
+        for epoch in bar:
+            picks = self._picks(cfg, len(phase.indices), phase.indices.device)
+            if phase.on_epoch is not None:
+                phase.on_epoch(epoch)
+            total, count, bad = 0.0, 0, None
+            for batch in phase.indices[picks].split(cfg.batch_size):
+                loss = phase.loss_fn(batch)
+                if not torch.isfinite(loss):
+                    bad = f"the {phase.name} loss became {loss.item()} in epoch {epoch}"
+                    break
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                if cfg.max_grad_norm is not None:
+                    norm = torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
+                    if not torch.isfinite(norm):
+                        bad = f"the {phase.name} gradients became non-finite in epoch {epoch}"
+                        break
+                optimizer.step()
+                total += loss.item() * len(batch)
+                count += len(batch)
+                batches += 1
+            epoch_loss = total / max(count, 1)
+            if bad is None and first_loss is not None and epoch_loss > DIVERGENCE_FACTOR * first_loss:
+                bad = f"the {phase.name} loss diverged to {epoch_loss:.3g} (first epoch {first_loss:.3g}) in epoch {epoch}"
+            if bad is not None:
+                phase.module.load_state_dict(good_state)
+                status = "diverged"
+                message = (
+                    f"RMBIL stopped the {phase.name} phase: {bad}. The weights of the last good epoch were restored. "
+                    f"Try a smaller {phase.name}_lr, a shorter horizon, or a smaller max_grad_norm."
+                )
+                warnings.warn(message, RuntimeWarning, stacklevel=3)
+                self.logger.log(message)
+                break
+            first_loss = epoch_loss if first_loss is None else first_loss
+            last_loss = epoch_loss
+            good_state = copy.deepcopy(phase.module.state_dict())
+            epochs_done = epoch + 1
+            metrics = {f"rmbil/{phase.name}_loss": epoch_loss, f"rmbil/{phase.name}_lr": optimizer.param_groups[0]["lr"]}
+            if phase.diagnostics is not None:
+                metrics.update(phase.diagnostics())
+            self._log(metrics, epoch)
+            bar.set_postfix(loss=f"{epoch_loss:.3g}")
+            if epoch_loss < phase.tol and phase.may_stop():
+                status = "converged"
+                break
+            scheduler.step()
+        bar.close()
+        self.logger = None
+        return PhaseResult(phase.name, epochs_done, last_loss, status, time.perf_counter() - start, batches, metrics)
+
+    def _log(self, metrics: dict[str, float], epoch: int) -> None:
+        for key, value in metrics.items():
+            self.logger.record(key, value)
+        self.logger.record("rmbil/phase_epoch", epoch)
+        self.logger.dump(self.logged_epochs)
+        self.logged_epochs += 1
+
+
+@contextlib.contextmanager
+def frozen(modules: Sequence[nn.Module]) -> Iterator[None]:
+    """Freezes ``modules`` (no gradients to their parameters) and restores each parameter's flag afterwards."""
+    saved = [[p.requires_grad for p in m.parameters()] for m in modules]
+    for m in modules:
+        m.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for m, flags in zip(modules, saved, strict=True):
+            for p, flag in zip(m.parameters(), flags, strict=True):
+                p.requires_grad_(flag)
