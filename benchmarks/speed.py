@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import time
 from collections.abc import Callable
 
@@ -28,6 +27,7 @@ from imitation.algorithms import bc
 from imitation.data import types
 from torch import nn
 
+from benchmarks.methods.evaluation import median_seconds, predict_latency_us
 from sb3_rmbil import RMBIL
 
 OBS_DIM, ACT_DIM = 11, 3
@@ -74,13 +74,7 @@ class _EvalCounter:
 
 
 def _time(fn: Callable[[], None], repeats: int) -> float:
-    fn()  # warm-up
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
+    return median_seconds(fn, repeats)
 
 
 def time_phases(preset: str, repeats: int) -> dict[str, dict[str, float]]:
@@ -152,7 +146,7 @@ def predict_latency(repeats: int = 2000) -> dict[str, float]:
     out = {}
     for name, policy in (("rmbil", rmbil.policy), ("bc", bc_trainer.policy)):
         policy.set_training_mode(False)
-        out[f"{name}_predict_us"] = _time(lambda p=policy: p.predict(obs, deterministic=True), repeats) * 1e6
+        out[f"{name}_predict_us"] = predict_latency_us(policy, obs, repeats, warmup=1)
     out["ratio"] = out["rmbil_predict_us"] / out["bc_predict_us"]
     return out
 

@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from imitation.data import rollout, types
 from imitation.data.wrappers import RolloutInfoWrapper
+from imitation.policies.base import RandomPolicy
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.vec_env import DummyVecEnv
@@ -59,17 +60,12 @@ def _venv(env_id: str, seed: int) -> DummyVecEnv:
 
 
 def _random_return(env_id: str, episodes: int, seed: int) -> float:
-    env = gym.make(env_id)
-    env.action_space.seed(seed)
-    total = []
-    for k in range(episodes):
-        env.reset(seed=seed + k)
-        ret, done = 0.0, False
-        while not done:
-            _, r, terminated, truncated, _ = env.step(env.action_space.sample())
-            ret, done = ret + float(r), terminated or truncated
-        total.append(ret)
-    return float(np.mean(total))
+    venv = _venv(env_id, seed)
+    venv.action_space.seed(seed)
+    returns, _ = evaluate_policy(
+        RandomPolicy(venv.observation_space, venv.action_space), venv, n_eval_episodes=episodes, return_episode_rewards=True
+    )
+    return float(np.mean(returns))
 
 
 def demonstrations(env_id: str, n_demos: int, seed: int) -> tuple[list[types.Trajectory], float, float]:

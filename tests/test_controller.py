@@ -38,8 +38,10 @@ def test_closed_loop_rollout_shapes_bounds_and_noise_targets() -> None:
     assert states.shape == (4, 5, 3) and actions.shape == (4, 5, 2)
     assert actions.abs().max() <= 0.1 + 1e-7
     # Observation noise leaves the integrated state's first step as it would be for the same action.
+    clean_states, clean_actions = closed_loop_rollout(dyn, ctrl, x0, refs, 0.5, 0.1)
     noise = StateNoiseInjection(1.0, "initial", "observation", generator=torch.Generator().manual_seed(0))
     noisy_states, noisy_actions = closed_loop_rollout(dyn, ctrl, x0, refs, 0.5, 0.1, noise=noise)
+    assert not torch.allclose(noisy_actions[:, 0], clean_actions[:, 0])  # the controller saw the perturbed state
     torch.testing.assert_close(noisy_states[:, 0], dyn.step(x0, noisy_actions[:, 0], 0.1))
     noise = StateNoiseInjection(1.0, "initial", "state", generator=torch.Generator().manual_seed(0))
     moved_states, moved_actions = closed_loop_rollout(dyn, ctrl, x0, refs, 0.5, 0.1, noise=noise)
@@ -47,7 +49,12 @@ def test_closed_loop_rollout_shapes_bounds_and_noise_targets() -> None:
 
 
 def test_nu_is_linear_in_the_gain() -> None:
-    ctrl = NDIController(3, 2, hidden=(8,))
+    """Eq. (5): doubling K_n acts as tracking a reference twice as far; the training gain only scales the input."""
+    ctrl = NDIController(3, 2, hidden=(8,), train_gain=0.1)
     ctrl.step_scale.fill_(0.5)
     x, ref = torch.randn(4, 3), torch.randn(4, 3)
-    torch.testing.assert_close(ctrl.track(x, ref, 2.0), ctrl(2.0 * (ref - x), x))
+    torch.testing.assert_close(ctrl.track(x, ref, 2.0), ctrl.track(x, x + 2.0 * (ref - x), 1.0))
+    assert not torch.allclose(ctrl.track(x, ref, 2.0), ctrl.track(x, ref, 1.0))
+    scaled = NDIController(3, 2, hidden=(8,), train_gain=1.0)
+    scaled.load_state_dict(ctrl.state_dict())
+    torch.testing.assert_close(scaled.track(x, ref, 10.0), ctrl.track(x, ref, 1.0))  # same nu / K_train

@@ -25,8 +25,9 @@ def test_imitated_return_is_close_to_the_experts(affine_mbil) -> None:
     expert = np.mean(
         [input_affine.run_policy(lambda o: input_affine.expert_action(o.astype(np.float64)), env, s)[0] for s in seeds]
     )
-    random = np.mean([input_affine.run_policy(lambda o: env.action_space.sample(), env, s)[0] for s in seeds])
-    assert (ours - random) / (expert - random) > 0.95  # measured: 0.999
+    # The uncontrolled system is stable, so the baseline is doing nothing: zero actions score about -36, the expert -0.5.
+    nothing = np.mean([input_affine.run_policy(lambda o: np.zeros(2, np.float32), env, s)[0] for s in seeds])
+    assert (ours - nothing) / (expert - nothing) > 0.85  # measured: 0.93
 
 
 def test_inverted_pendulum_from_lqr_demonstrations() -> None:

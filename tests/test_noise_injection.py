@@ -39,7 +39,9 @@ def test_noise_injection_recovers_better_than_mbil_under_disturbance(affine_pair
     r_mbil, r_rmbil = _mean_return(mbil, env), _mean_return(rmbil, env)
     # Measured: MBIL about -1500 (it loses the circle), RMBIL about -26. Both are about -2 on the undisturbed system.
     assert r_rmbil > 0.5 * r_mbil, (r_mbil, r_rmbil)
-    assert r_rmbil > -200
+    # ... and better than doing nothing, which the push alone makes about -42 (measured: RMBIL about -26).
+    nothing = float(np.mean([input_affine.run_policy(lambda o: np.zeros(2, np.float32), env, 900 + s)[0] for s in range(10)]))
+    assert r_rmbil > nothing + 5.0, (r_rmbil, nothing)
 
 
 def test_modes_and_zero_sigma() -> None:

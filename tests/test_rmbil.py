@@ -58,10 +58,17 @@ def test_spaces_are_inferred_from_the_demonstrations(demos) -> None:
 
 def test_rollout_and_evaluate_policy_work_unchanged(fitted) -> None:
     venv = _venv()
-    trajs = rollout.rollout(fitted.policy, venv, rollout.make_sample_until(min_episodes=2), rng=np.random.default_rng(0))
+    trajs = rollout.rollout(
+        fitted.policy, venv, rollout.make_sample_until(min_episodes=2), rng=np.random.default_rng(0), deterministic_policy=True
+    )
     assert len(trajs) >= 2 and all(len(t) == input_affine.HORIZON for t in trajs)
-    mean, _ = evaluate_policy(fitted.policy, venv, n_eval_episodes=2, warn=False)
-    assert np.isfinite(mean)
+    # rollout really ran this policy: its recorded actions are the policy's own.
+    np.testing.assert_allclose(trajs[0].acts, fitted.policy.predict(trajs[0].obs[:-1], deterministic=True)[0], atol=1e-4)
+    venv.seed(123)
+    returns, _ = evaluate_policy(fitted.policy, venv, n_eval_episodes=2, warn=False, return_episode_rewards=True)
+    env = input_affine.InputAffineEnv()
+    own = [input_affine.run_policy(lambda o: fitted.policy.predict(o, deterministic=True)[0], env, 123)[0]]
+    np.testing.assert_allclose(returns[0], own[0], rtol=1e-5)  # evaluate_policy's episode is the policy's episode
 
 
 def test_predict_single_batched_deterministic(fitted) -> None:

@@ -13,10 +13,11 @@ pytestmark = pytest.mark.skipif(
     ctypes.util.find_library("EGL") is None, reason="libEGL is not installed: MUJOCO_GL=egl cannot load"
 )
 
-#: A user's script: gymnasium first (its plugins import mujoco, which loads EGL and the system's LLVM), then an RMBIL
+#: A user's script: gymnasium and mujoco first (mujoco loads EGL and the system's LLVM), then an RMBIL
 #: fit (the first optimizer step imports torch._dynamo and triton), then a rendered frame.
 _TRAIN_THEN_RENDER = """
 import gymnasium as gym
+import mujoco  # what gymnasium-robotics' plugin does at `import gymnasium` (without it, rendering comes first here)
 import numpy as np
 from imitation.data import types
 from sb3_rmbil import RMBIL

@@ -25,6 +25,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch as th
+from imitation.policies.base import RandomPolicy
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
@@ -44,27 +45,11 @@ IGNORE_TERMINATION_KWARGS: dict[str, dict[str, Any]] = {
 NEVER_TERMINATES = {"HalfCheetah-v4", "Swimmer-v4", "Reacher-v4"}
 
 
-class UniformRandomPolicy:
-    """Uniform random actions, with SB3's ``predict`` signature (for ``evaluate_policy``).
-
-    Args:
-        action_space: Box action space.
-        seed: Seed of the action space's generator.
-    """
-
-    def __init__(self, action_space: gym.spaces.Box, seed: int) -> None:
-        self.action_space = action_space
-        self.action_space.seed(seed)
-
-    def predict(
-        self,
-        observation: np.ndarray,
-        state: tuple[np.ndarray, ...] | None = None,
-        episode_start: np.ndarray | None = None,
-        deterministic: bool = False,
-    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
-        """Sample one action per observation in the batch."""
-        return np.stack([self.action_space.sample() for _ in range(len(observation))]), state
+def _random_policy(venv, seed: int) -> RandomPolicy:  # noqa: ANN001
+    """imitation's uniform-random policy over ``venv``'s actions, its sampler seeded (the reference returns' random
+    row; it samples exactly as the hand-written policy that made the shipped references did)."""
+    venv.action_space.seed(seed)
+    return RandomPolicy(venv.observation_space, venv.action_space)
 
 
 def rollout_episode(
@@ -170,7 +155,7 @@ def reference_stats(env_id: str, policy: ExpertPolicy, n_episodes: int) -> dict[
     for key, env_kwargs in settings.items():
         for name in ("expert", "random"):
             venv = make_vec_env(env_id, n_envs=1, seed=EVAL_SEED, env_kwargs=env_kwargs)
-            model = policy if name == "expert" else UniformRandomPolicy(venv.action_space, RANDOM_SEED)
+            model = policy if name == "expert" else _random_policy(venv, RANDOM_SEED)
             rets, lens = evaluate_policy(
                 model, venv, n_eval_episodes=n_episodes, deterministic=True, return_episode_rewards=True, warn=False
             )

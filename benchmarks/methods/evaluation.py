@@ -86,17 +86,22 @@ def random_policy(env_id: str, seed: int) -> RandomPolicy:
     return RandomPolicy(obs_space, act_space)
 
 
-def predict_latency_us(policy: BasePolicy, observation: np.ndarray, repeats: int = 200, warmup: int = 20) -> float:
-    """Median wall-clock of ``policy.predict`` on one observation, deterministic, in microseconds."""
-    obs = np.asarray(observation, dtype=np.float32)
+def median_seconds(fn: Callable[[], Any], repeats: int, warmup: int = 1) -> float:
+    """Median wall-clock of ``fn()`` over ``repeats`` calls, after ``warmup`` calls, in seconds."""
     for _ in range(warmup):
-        policy.predict(obs, deterministic=True)
+        fn()
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
-        policy.predict(obs, deterministic=True)
+        fn()
         times.append(time.perf_counter() - start)
-    return float(np.median(times) * 1e6)
+    return float(np.median(times))
+
+
+def predict_latency_us(policy: BasePolicy, observation: np.ndarray, repeats: int = 200, warmup: int = 20) -> float:
+    """Median wall-clock of ``policy.predict`` on one observation, deterministic, in microseconds."""
+    obs = np.asarray(observation, dtype=np.float32)
+    return median_seconds(lambda: policy.predict(obs, deterministic=True), repeats, warmup) * 1e6
 
 
 def n_transitions(demos: Sequence[types.Trajectory]) -> int:

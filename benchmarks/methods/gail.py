@@ -31,58 +31,62 @@ from benchmarks.methods.base import Learner
 from benchmarks.methods.evaluation import env_spaces, evaluate_returns, n_transitions
 from benchmarks.methods.policies import make_policy, policy_kwargs
 from benchmarks.seeds import GAIL_CHECKPOINT_EVAL_SEED
+from sb3_rmbil.registry import Registry
 
 #: imitation's tuned GAIL hyperparameters for the seals MuJoCo envs (imitation 1.0.1,
 #: ``imitation/scripts/config/tuned_hps/gail_seals_<env>_best_hp_eval.json``; seals/Hopper-v1, seals/Walker2d-v1,
 #: seals/HalfCheetah-v1). ``rollout_steps`` is imitation's ``rl.batch_size`` (PPO's ``n_steps * n_envs``, over
 #: imitation's default 8 envs). The tuned runs use a 64 x 64 policy and 10 M steps; here the policy is 4 x 320 ELU.
-GAIL_TUNED: dict[str, dict[str, dict[str, Any]]] = {
-    "Hopper": dict(
-        ppo=dict(
-            rollout_steps=4096,
-            batch_size=512,
-            clip_range=0.1,
-            ent_coef=0.001255299425412744,
-            gae_lambda=0.98,
-            gamma=0.995,
-            learning_rate=4.3984856156897565e-05,
-            max_grad_norm=0.9,
-            n_epochs=20,
-            vf_coef=0.20315938606555833,
+GAIL_TUNED: Registry[dict[str, dict[str, Any]]] = Registry(
+    "tuned GAIL entry",
+    {
+        "Hopper": dict(
+            ppo=dict(
+                rollout_steps=4096,
+                batch_size=512,
+                clip_range=0.1,
+                ent_coef=0.001255299425412744,
+                gae_lambda=0.98,
+                gamma=0.995,
+                learning_rate=4.3984856156897565e-05,
+                max_grad_norm=0.9,
+                n_epochs=20,
+                vf_coef=0.20315938606555833,
+            ),
+            disc=dict(demo_batch_size=128, gen_replay_buffer_capacity=4096, n_disc_updates_per_round=8),
         ),
-        disc=dict(demo_batch_size=128, gen_replay_buffer_capacity=4096, n_disc_updates_per_round=8),
-    ),
-    "Walker2d": dict(
-        ppo=dict(
-            rollout_steps=16384,
-            batch_size=128,
-            clip_range=0.4,
-            ent_coef=0.0007566389899529574,
-            gae_lambda=0.92,
-            gamma=0.98,
-            learning_rate=1.943992487657563e-05,
-            max_grad_norm=0.6,
-            n_epochs=20,
-            vf_coef=0.6167177795726859,
+        "Walker2d": dict(
+            ppo=dict(
+                rollout_steps=16384,
+                batch_size=128,
+                clip_range=0.4,
+                ent_coef=0.0007566389899529574,
+                gae_lambda=0.92,
+                gamma=0.98,
+                learning_rate=1.943992487657563e-05,
+                max_grad_norm=0.6,
+                n_epochs=20,
+                vf_coef=0.6167177795726859,
+            ),
+            disc=dict(demo_batch_size=512, gen_replay_buffer_capacity=16384, n_disc_updates_per_round=16),
         ),
-        disc=dict(demo_batch_size=512, gen_replay_buffer_capacity=16384, n_disc_updates_per_round=16),
-    ),
-    "HalfCheetah": dict(
-        ppo=dict(
-            rollout_steps=4096,
-            batch_size=64,
-            clip_range=0.1,
-            ent_coef=3.992371122209408e-06,
-            gae_lambda=0.95,
-            gamma=0.95,
-            learning_rate=0.00026250519057717037,
-            max_grad_norm=0.8,
-            n_epochs=5,
-            vf_coef=0.11483689492120866,
+        "HalfCheetah": dict(
+            ppo=dict(
+                rollout_steps=4096,
+                batch_size=64,
+                clip_range=0.1,
+                ent_coef=3.992371122209408e-06,
+                gae_lambda=0.95,
+                gamma=0.95,
+                learning_rate=0.00026250519057717037,
+                max_grad_norm=0.8,
+                n_epochs=5,
+                vf_coef=0.11483689492120866,
+            ),
+            disc=dict(demo_batch_size=8192, gen_replay_buffer_capacity=512, n_disc_updates_per_round=8),
         ),
-        disc=dict(demo_batch_size=8192, gen_replay_buffer_capacity=512, n_disc_updates_per_round=8),
-    ),
-}
+    },
+)
 
 
 def gail_tuned_settings(env_id: str) -> tuple[str, dict[str, dict[str, Any]]]:
@@ -162,9 +166,7 @@ class GAILLearner(Learner):
         if s["tuned"] == "auto":
             entry, tuned = gail_tuned_settings(env_id)
         else:
-            if s["tuned"] not in GAIL_TUNED:
-                raise ValueError(f"Unknown tuned GAIL entry {s['tuned']!r}; valid: {sorted(GAIL_TUNED)}")
-            entry, tuned = s["tuned"], copy.deepcopy(GAIL_TUNED[s["tuned"]])
+            entry, tuned = s["tuned"], copy.deepcopy(GAIL_TUNED.get(s["tuned"]))
         tuned["ppo"].update(s["ppo"])
         tuned["disc"].update(s["disc"])
         return dict(entry=entry, **tuned)

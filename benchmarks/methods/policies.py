@@ -4,6 +4,7 @@ state-dict files.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -17,6 +18,9 @@ from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.torch_layers import FlattenExtractor
 from torch import nn
 
+from sb3_rmbil.normalization import Normalizer
+from sb3_rmbil.registry import Registry
+
 #: Hidden layers of every imitating policy (BC, DART, GAIL's generator): appendix C.2, "4 hidden layers with 320 neurons
 #: and ELU activation".
 POLICY_HIDDEN: tuple[int, ...] = (320, 320, 320, 320)
@@ -28,8 +32,9 @@ POLICY_ACTIVATION: type[nn.Module] = nn.ELU
 class DemoNormalizeExtractor(FlattenExtractor):
     """Flattens observations and normalizes them with fixed statistics of the training data.
 
-    The mean and standard deviation are buffers (saved in the state dict), set once with :meth:`set_statistics` before
-    training and never updated afterwards, so training and evaluation see the same transformation.
+    The statistics are a :class:`sb3_rmbil.normalization.Normalizer` (buffers, saved in the state dict), set once with
+    :meth:`set_statistics` before training and never updated afterwards, so training and evaluation see the same
+    transformation, as RMBIL's own networks do.
 
     Args:
         observation_space: The observation space.
@@ -37,46 +42,46 @@ class DemoNormalizeExtractor(FlattenExtractor):
 
     def __init__(self, observation_space: gym.Space) -> None:
         super().__init__(observation_space)
-        self.register_buffer("obs_mean", th.zeros(self.features_dim))
-        self.register_buffer("obs_std", th.ones(self.features_dim))
+        self.normalizer = Normalizer(self.features_dim)
 
-    @th.no_grad()
-    def set_statistics(self, observations: np.ndarray, min_std: float = 1e-3) -> None:
+    def set_statistics(self, observations: np.ndarray) -> None:
         """Sets the normalization to the mean and standard deviation of ``observations`` (``(N, obs_dim)``)."""
-        obs = th.as_tensor(np.array(observations, dtype=np.float32).reshape(len(observations), -1))
-        self.obs_mean.copy_(obs.mean(dim=0))
-        self.obs_std.copy_(obs.std(dim=0, unbiased=False).clamp_min(min_std))
+        self.normalizer.fit(th.as_tensor(np.array(observations, dtype=np.float32).reshape(len(observations), -1)))
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
         """Normalized, flattened observations."""
-        return (super().forward(observations) - self.obs_mean) / self.obs_std
+        return self.normalizer(super().forward(observations))
+
+
+#: Input normalizations of the imitating policy, by name (keyword arguments of ``ActorCriticPolicy``).
+NORMALIZERS: Registry[dict[str, Any]] = Registry(
+    "normalizer",
+    {
+        # Fixed statistics of the training data (BC, DART).
+        "demo": dict(features_extractor_class=DemoNormalizeExtractor),
+        # imitation's running normalization, as its tuned GAIL configs use for the RL generator.
+        "running": dict(
+            features_extractor_class=NormalizeFeaturesExtractor,
+            features_extractor_kwargs=dict(normalize_class=networks.RunningNorm),
+        ),
+    },
+)
 
 
 def policy_kwargs(normalizer: str = "demo", value_hidden: Sequence[int] = ()) -> dict[str, Any]:
     """Keyword arguments of an SB3 ``ActorCriticPolicy`` with the paper's 4 x 320 ELU policy network.
 
     Args:
-        normalizer: ``"demo"`` (fixed statistics of the training data, :class:`DemoNormalizeExtractor`) or
-            ``"running"`` (imitation's ``NormalizeFeaturesExtractor`` with a ``RunningNorm``, as imitation's tuned
-            GAIL configs use for the RL generator).
+        normalizer: A name of :data:`NORMALIZERS`.
         value_hidden: Hidden layers of the value network (BC and DART do not use it: ``()``).
 
     Raises:
         ValueError: For an unknown normalizer.
     """
-    if normalizer == "demo":
-        extractor: dict[str, Any] = dict(features_extractor_class=DemoNormalizeExtractor)
-    elif normalizer == "running":
-        extractor = dict(
-            features_extractor_class=NormalizeFeaturesExtractor,
-            features_extractor_kwargs=dict(normalize_class=networks.RunningNorm),
-        )
-    else:
-        raise ValueError(f"Unknown normalizer {normalizer!r}; valid: ['demo', 'running']")
     return dict(
         net_arch=dict(pi=list(POLICY_HIDDEN), vf=[int(w) for w in value_hidden]),
         activation_fn=POLICY_ACTIVATION,
-        **extractor,
+        **copy.deepcopy(NORMALIZERS.get(normalizer)),
     )
 
 
