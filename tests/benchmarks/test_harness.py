@@ -162,11 +162,16 @@ def test_resume_refuses_other_settings(bc_run: hconfig.HarnessConfig) -> None:
         experiments.run_experiments(other, ["demos"], ["Hopper-v4"], ["bc"], [1], [0], [1])
 
 
-def test_saved_policy_reloads_identically(bc_run: hconfig.HarnessConfig) -> None:
-    learner, info = cells.ensure_fit(bc_run, "Hopper-v4", "bc", 1, 0)
-    fresh = M.BCLearner.load(cells.fit_dir(bc_run, "Hopper-v4", "bc", 1, 0), "Hopper-v4", info["settings"])
+def test_saved_policy_reloads_identically(tmp_path: Path) -> None:
+    config = _config(tmp_path / "run")
+    storage.open_run(config, ["bc"])
+    trained, info = cells.ensure_fit(config, "Hopper-v4", "bc", 1, 0)  # the in-memory learner that was just fitted
+    reloaded = M.BCLearner.load(cells.fit_dir(config, "Hopper-v4", "bc", 1, 0), "Hopper-v4", info["settings"])
     obs = np.linspace(-1, 1, 11, dtype=np.float32)
-    np.testing.assert_array_equal(learner.policy.predict(obs)[0], fresh.policy.predict(obs)[0])
+    np.testing.assert_array_equal(
+        trained.policy.predict(obs, deterministic=True)[0], reloaded.policy.predict(obs, deterministic=True)[0]
+    )
+    assert trained.policy is not reloaded.policy
 
 
 # ---------------------------------------------------------------------------------------------------------- DART

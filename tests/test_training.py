@@ -1,0 +1,104 @@
+"""The phase loop (sb3_rmbil.training) and what RMBIL's phases do with it: tolerance stops, learning-rate decay,
+frozen dynamics in the controller phases, the action-consistency term, windows inside one trajectory."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from imitation.data import types
+from imitation.util import logger as imit_logger
+
+from sb3_rmbil import RMBIL
+from sb3_rmbil.dataset import WindowDataset
+from sb3_rmbil.normalization import Normalizer
+from sb3_rmbil.presets import make_config
+from sb3_rmbil.training import Phase, PhaseRunner
+from tests import input_affine
+
+TINY = dict(preset="tiny", horizon=4, dynamics_epochs=2, controller_epochs=2, robust_epochs=1, generator_epochs=1)
+
+
+def _quadratic_phase(n_epochs: int, tol: float) -> tuple[Phase, torch.nn.Linear]:
+    layer = torch.nn.Linear(1, 1, bias=False)
+    return Phase("toy", layer, 0.1, n_epochs, tol, torch.arange(64), lambda idx: (layer.weight**2).sum()), layer
+
+
+def _run(phase: Phase, **cfg) -> object:
+    config = make_config("tiny", batch_size=64, **cfg)
+    return PhaseRunner(torch.Generator().manual_seed(0)).run(phase, config, imit_logger.configure(format_strs=[]), False)
+
+
+def test_tolerance_stops_a_phase_early() -> None:
+    phase, _ = _quadratic_phase(n_epochs=500, tol=1e-3)
+    result = _run(phase)
+    assert result.status == "converged" and result.epochs < 500 and result.loss < 1e-3
+    capped, _ = _quadratic_phase(n_epochs=3, tol=0.0)
+    assert _run(capped).status == "max_epochs" and _run(_quadratic_phase(0, 0.0)[0]).status == "skipped"
+
+
+def test_learning_rate_decays_every_n_epochs() -> None:
+    phase, _ = _quadratic_phase(n_epochs=5, tol=0.0)
+    result = _run(phase, lr_decay=0.5, lr_decay_every=2)
+    # lr after the 5th epoch's record: decayed after epochs 2 and 4 -> 0.1 * 0.25.
+    assert result.metrics["rmbil/toy_lr"] == pytest.approx(0.025)
+
+
+def test_divergence_restores_the_last_good_weights() -> None:
+    layer = torch.nn.Linear(1, 1, bias=False)
+    calls = {"n": 0}
+
+    def loss(idx: torch.Tensor) -> torch.Tensor:
+        calls["n"] += 1
+        return (layer.weight**2).sum() * (float("nan") if calls["n"] > 2 else 1.0)
+
+    with pytest.warns(RuntimeWarning, match="restored"):
+        result = _run(Phase("toy", layer, 0.1, 10, 0.0, torch.arange(64), loss))
+    assert result.status == "diverged" and result.epochs == 2 and torch.isfinite(layer.weight).all()
+
+
+@pytest.fixture(scope="module")
+def demos() -> list[types.Trajectory]:
+    return input_affine.demonstrations(n_episodes=2, seed=5)
+
+
+def test_controller_phases_leave_the_dynamics_frozen(demos) -> None:
+    torch.set_num_threads(1)
+    model = RMBIL(demos, rng=np.random.default_rng(0), **TINY)
+    model.train_dynamics(progress_bar=False)
+    model.dynamics.zero_grad(set_to_none=True)
+    before = {k: v.clone() for k, v in model.dynamics.state_dict().items()}
+    controller_before = [p.clone() for p in model.controller.parameters()]
+    model.train_controller(progress_bar=False)
+    model.train_robust(progress_bar=False)
+    for key, value in model.dynamics.state_dict().items():
+        torch.testing.assert_close(value, before[key], rtol=0, atol=0)
+    assert all(p.grad is None for p in model.dynamics.parameters())  # no gradient flowed into f_theta's weights
+    assert any(not torch.equal(a, b) for a, b in zip(controller_before, model.controller.parameters(), strict=True))
+    assert all(p.requires_grad for p in model.dynamics.parameters())  # unfrozen again afterwards
+
+
+def test_action_consistency_pulls_the_controller_towards_the_experts_actions(demos) -> None:
+    torch.set_num_threads(1)
+    base = RMBIL(demos, rng=np.random.default_rng(0), **TINY)
+    base.train_dynamics(progress_bar=False)
+    mse = {}
+    for weight in (0.0, 10.0):
+        model = base.with_settings(action_consistency=weight, controller_epochs=15)
+        result = model.train_controller(progress_bar=False)
+        mse[weight] = result.metrics["rmbil/implied_action_mse"]
+    assert mse[10.0] < 0.5 * mse[0.0], mse
+
+
+def test_windows_never_cross_a_trajectory_boundary() -> None:
+    trajs = [
+        types.Trajectory(
+            obs=np.full((6, 1), 10.0 * k, np.float32) + np.arange(6)[:, None], acts=np.zeros((5, 1)), infos=None, terminal=True
+        )
+        for k in range(3)
+    ]
+    data = WindowDataset.build(trajs, 3, Normalizer(1), Normalizer(1), torch.device("cpu"))
+    states, _ = data.windows(data.starts, 3)
+    assert len(data.starts) == 3 * (5 - 3 + 1)
+    assert torch.all(torch.diff(states[..., 0], dim=1) == 1)  # consecutive steps of one trajectory only
+    assert torch.all(data.states[data.pairs + 1, 0] - data.states[data.pairs, 0] == 1)
