@@ -65,8 +65,8 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
         device: Torch device, ``"auto"`` picks CUDA when available.
         custom_logger: An imitation ``HierarchicalLogger``; per-epoch losses are recorded under ``rmbil/...``.
         preset: Name of a preset of :data:`sb3_rmbil.presets.PRESETS` (``"default"``, ``"paper"``, ``"tiny"``).
-        sample_period: Time between two samples, e.g. ``env.unwrapped.dt``. When None, one sample is one time unit:
-            for a learned vector field this only rescales ``f_theta``.
+        sample_period: Time between two samples, e.g. ``env.unwrapped.dt``. When None, one sample is one time unit.
+            Pass it: in principle it only rescales ``f_theta``, but on Hopper leaving it out changed the result.
         **hyperparameters: Overrides of any field of :class:`sb3_rmbil.presets.RMBILConfig`.
 
     Raises:
