@@ -37,10 +37,10 @@ class RMBILLearner(Learner):
     def _overrides(self) -> dict[str, Any]:
         return {k: tuple(v) if isinstance(v, list) else v for k, v in self.settings["overrides"].items()}
 
-    def _make_model(self, demos, env_id, seed, logger) -> RMBIL:
+    def _model_kwargs(self, env_id: str, seed: int, logger: Any) -> dict[str, Any]:
+        """Keyword arguments of ``RMBIL(...)`` for this method on ``env_id`` (spaces and sample period of the env)."""
         obs_space, act_space, dt = env_spaces(env_id)
-        return RMBIL(
-            demos,
+        return dict(
             observation_space=obs_space,
             action_space=act_space,
             rng=np.random.default_rng(seed),
@@ -50,6 +50,9 @@ class RMBILLearner(Learner):
             sample_period=dt,
             **self._overrides(),
         )
+
+    def _make_model(self, demos, env_id, seed, logger) -> RMBIL:
+        return RMBIL(demos, **self._model_kwargs(env_id, seed, logger))
 
     def _fit_info(self) -> dict[str, Any]:
         return dict(
@@ -144,20 +147,8 @@ class MBILLearner(RMBILLearner):
         if self._donor is None:
             return {**super()._fit(demos, env_id, seed, logger=logger, progress_bar=progress_bar), "dynamics_from": None}
         donor, donor_info, directory = self._donor
-        obs_space, act_space, dt = env_spaces(env_id)
         try:
-            self.model = RMBIL.from_parts(
-                demos,
-                dynamics_from=donor,
-                observation_space=obs_space,
-                action_space=act_space,
-                rng=np.random.default_rng(seed),
-                device=self.settings["device"],
-                custom_logger=logger,
-                preset=self.settings["preset"],
-                sample_period=dt,
-                **self._overrides(),
-            )
+            self.model = RMBIL.from_parts(demos, dynamics_from=donor, **self._model_kwargs(env_id, seed, logger))
         except ValueError as err:
             raise ValueError(
                 f"mbil cannot reuse the Neural ODE of the rmbil fit in {directory}: {err} Give both methods the same "
