@@ -95,7 +95,6 @@ class PhaseRunner:
     def __init__(self, generator: torch.Generator) -> None:
         self.generator = generator
         self.logged_epochs = 0
-        self.logger: imit_logger.HierarchicalLogger | None = None
 
     def _picks(self, cfg: RMBILConfig, n: int, device: torch.device) -> torch.Tensor:
         if cfg.windows_per_epoch is not None:
@@ -117,7 +116,6 @@ class PhaseRunner:
             The phase's :class:`PhaseResult`.
         """
         start = time.perf_counter()
-        self.logger = logger
         if phase.n_epochs <= 0:
             return PhaseResult(phase.name, 0, float("nan"), "skipped", 0.0, 0)
         params = [p for p in phase.module.parameters() if p.requires_grad]
@@ -161,7 +159,7 @@ class PhaseRunner:
                     f"Try a smaller {phase.name}_lr, a shorter horizon, or a smaller max_grad_norm."
                 )
                 warnings.warn(message, RuntimeWarning, stacklevel=3)
-                self.logger.log(message)
+                logger.log(message)
                 break
             first_loss = epoch_loss if first_loss is None else first_loss
             last_loss = epoch_loss
@@ -170,21 +168,20 @@ class PhaseRunner:
             metrics = {f"rmbil/{phase.name}_loss": epoch_loss, f"rmbil/{phase.name}_lr": optimizer.param_groups[0]["lr"]}
             if phase.diagnostics is not None:
                 metrics.update(phase.diagnostics())
-            self._log(metrics, epoch)
+            self._log(logger, metrics, epoch)
             bar.set_postfix(loss=f"{epoch_loss:.3g}")
             if epoch_loss < phase.tol and phase.may_stop():
                 status = "converged"
                 break
             scheduler.step()
         bar.close()
-        self.logger = None
         return PhaseResult(phase.name, epochs_done, last_loss, status, time.perf_counter() - start, batches, metrics)
 
-    def _log(self, metrics: dict[str, float], epoch: int) -> None:
+    def _log(self, logger: imit_logger.HierarchicalLogger, metrics: dict[str, float], epoch: int) -> None:
         for key, value in metrics.items():
-            self.logger.record(key, value)
-        self.logger.record("rmbil/phase_epoch", epoch)
-        self.logger.dump(self.logged_epochs)
+            logger.record(key, value)
+        logger.record("rmbil/phase_epoch", epoch)
+        logger.dump(self.logged_epochs)
         self.logged_epochs += 1
 
 
