@@ -255,8 +255,13 @@ def make_config(preset: str = "default", **overrides: Any) -> RMBILConfig:
         TypeError: For an override that is not a field of :class:`RMBILConfig`.
     """
     base = PRESETS.get(preset)
+    check_fields(overrides)
+    return RMBILConfig(**{**base, **overrides})
+
+
+def check_fields(overrides: dict[str, Any]) -> None:
+    """Raises ``TypeError`` listing the valid names if a key of ``overrides`` is not a field of :class:`RMBILConfig`."""
     fields = {f.name for f in dataclasses.fields(RMBILConfig)}
     unknown = sorted(set(overrides) - fields)
     if unknown:
         raise TypeError(f"Unknown RMBIL hyperparameter(s) {unknown}; valid names are {sorted(fields)}.")
-    return RMBILConfig(**{**base, **overrides})

@@ -38,7 +38,7 @@ from sb3_rmbil.generator import CVAEGenerator
 from sb3_rmbil.noise_injection import StateNoiseInjection
 from sb3_rmbil.normalization import Normalizer
 from sb3_rmbil.policies import RMBILPolicy
-from sb3_rmbil.presets import ARCHITECTURE_FIELDS, DYNAMICS_FIELDS, INTEGRATION_FIELDS, RMBILConfig, make_config
+from sb3_rmbil.presets import ARCHITECTURE_FIELDS, DYNAMICS_FIELDS, INTEGRATION_FIELDS, RMBILConfig, check_fields, make_config
 from sb3_rmbil.save_util import box_from_json, box_to_json, load_archive, save_archive
 from sb3_rmbil.training import Phase, PhaseResult, PhaseRunner, frozen
 
@@ -421,21 +421,16 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
                 says how the trained Neural ODE integrates (:data:`~sb3_rmbil.presets.INTEGRATION_FIELDS`), or an
                 invalid value.
         """
-        make_config(self.preset, **overrides)  # unknown names raise TypeError listing the valid ones
-        frozen_fields = ARCHITECTURE_FIELDS + INTEGRATION_FIELDS
-        current = self.config.to_dict()
-        refused = sorted(
-            k
-            for k in overrides
-            if k in frozen_fields and make_config(self.preset, **{k: overrides[k]}).to_dict()[k] != current[k]
-        )
+        check_fields(overrides)
+        config = dataclasses.replace(self.config, **overrides)  # validates the values
+        refused = [k for k in ARCHITECTURE_FIELDS + INTEGRATION_FIELDS if getattr(config, k) != getattr(self.config, k)]
         if refused:
             raise ValueError(
                 f"with_settings cannot change {refused} of a trained model: they shape its networks or how its Neural "
                 "ODE integrates. Train a new RMBIL(...) with them instead."
             )
         copy_ = copy.deepcopy(self)
-        copy_.config = dataclasses.replace(self.config, **overrides)
+        copy_.config = config
         copy_.controller.train_gain = copy_.config.gain
         if copy_.config.gain != self.config.gain:
             copy_.policy.gain = copy_.config.gain

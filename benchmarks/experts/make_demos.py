@@ -25,10 +25,10 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch as th
-from imitation.policies.base import RandomPolicy
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
+from benchmarks.methods.evaluation import random_policy
 from sb3_rmbil import demos, experts
 from sb3_rmbil.experts import ExpertPolicy
 
@@ -43,13 +43,6 @@ IGNORE_TERMINATION_KWARGS: dict[str, dict[str, Any]] = {
     "Humanoid-v4": dict(terminate_when_unhealthy=False),
 }
 NEVER_TERMINATES = {"HalfCheetah-v4", "Swimmer-v4", "Reacher-v4"}
-
-
-def _random_policy(venv, seed: int) -> RandomPolicy:  # noqa: ANN001
-    """imitation's uniform-random policy over ``venv``'s actions, its sampler seeded (the reference returns' random
-    row; it samples exactly as the hand-written policy that made the shipped references did)."""
-    venv.action_space.seed(seed)
-    return RandomPolicy(venv.observation_space, venv.action_space)
 
 
 def rollout_episode(
@@ -155,7 +148,7 @@ def reference_stats(env_id: str, policy: ExpertPolicy, n_episodes: int) -> dict[
     for key, env_kwargs in settings.items():
         for name in ("expert", "random"):
             venv = make_vec_env(env_id, n_envs=1, seed=EVAL_SEED, env_kwargs=env_kwargs)
-            model = policy if name == "expert" else _random_policy(venv, RANDOM_SEED)
+            model = policy if name == "expert" else random_policy(env_id, RANDOM_SEED)
             rets, lens = evaluate_policy(
                 model, venv, n_eval_episodes=n_episodes, deterministic=True, return_episode_rewards=True, warn=False
             )

@@ -41,6 +41,14 @@ _COST_COLUMNS: list[tuple[str, Any]] = [
 ]
 
 
+#: The raw-return, count and cost columns that end the demos and robustness tables.
+_RETURN_AND_COST_COLUMNS: list[tuple[str, Any]] = [
+    ("return", lambda r: f"{r['raw_mean']:.0f} +/- {r['raw_std']:.0f}"),
+    ("seeds x episodes", lambda r: f"{r['n_seeds']} x {r['n_episodes'] // max(r['n_seeds'], 1)}"),
+    *_COST_COLUMNS,
+]
+
+
 def aggregate(cells: list[dict], records: list[dict], group: tuple[str, ...]) -> list[dict[str, Any]]:
     """One row per ``group`` value: normalized and raw return statistics, plus the mean fit costs over seeds."""
     by: dict[tuple, list[dict]] = {}
@@ -98,9 +106,7 @@ def demos_markdown(rows: list[dict[str, Any]]) -> str:
         ("demos", "n_demos"),
         ("normalized mean +/- std", lambda r: f"{r['norm_mean']:.3f} +/- {r['norm_std']:.3f}"),
         ("seed std", lambda r: f"{r['seed_std']:.3f}" if r["n_seeds"] > 1 else "-"),
-        ("return", lambda r: f"{r['raw_mean']:.0f} +/- {r['raw_std']:.0f}"),
-        ("seeds x episodes", lambda r: f"{r['n_seeds']} x {r['n_episodes'] // max(r['n_seeds'], 1)}"),
-        *_COST_COLUMNS,
+        *_RETURN_AND_COST_COLUMNS,
     ]
     rows = sorted(rows, key=lambda r: (r["env_id"], r["n_demos"], plotting.variant_sort_key(r["variant"])))
     return head + markdown_table(rows, columns)
@@ -130,9 +136,7 @@ def robustness_markdown(rows: list[dict[str, Any]], measured: dict[str, dict[str
         ("min", lambda r: f"{r['norm_min']:.3f}"),
         ("max", lambda r: f"{r['norm_max']:.3f}"),
         ("norm. (measured ref)", lambda r: f"{r.get('norm_measured_mean', math.nan):.3f}"),
-        ("return", lambda r: f"{r['raw_mean']:.0f} +/- {r['raw_std']:.0f}"),
-        ("seeds x episodes", lambda r: f"{r['n_seeds']} x {r['n_episodes'] // max(r['n_seeds'], 1)}"),
-        *_COST_COLUMNS,
+        *_RETURN_AND_COST_COLUMNS,
     ]
     rows = sorted(
         rows, key=lambda r: (r["env_id"], r["terrain"] != r["env_id"], r["terrain"], plotting.variant_sort_key(r["variant"]))
