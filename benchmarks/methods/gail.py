@@ -273,9 +273,15 @@ class GAILLearner(Learner):
         return policy
 
     def variants(self, purpose: str = "demos") -> Iterator[tuple[str, BasePolicy]]:
-        """``gail`` (best checkpoint); for ``"robustness"`` also ``gail[<budget>]`` for each of ``robust_budgets``."""
+        """``gail`` (the best checkpoint, chosen with environment returns) and ``gail[<budget>]`` checkpoints.
+
+        For ``"demos"`` the one extra variant is the last checkpoint, so the best-checkpoint selection (the paper's)
+        and plain training to the budget are reported side by side. For ``"robustness"``: each of ``robust_budgets``.
+        """
         yield self.name, self.policy
         if purpose != "robustness":
+            last = self._checkpoints[-1]["label"]
+            yield f"{self.name}[{last}]", self._policy_from_state(self._states[last])
             return
         budgets = self.settings["robust_budgets"]
         wanted = None if budgets is None else {_budget_label(int(b)) for b in budgets}
