@@ -101,7 +101,15 @@ def method_settings(
 
 
 def _ints(text: str) -> list[int]:
-    return [int(v) for v in text.split(",") if v.strip()]
+    """``"1,5,10"`` as integers.
+
+    Raises:
+        ValueError: Naming the bad list.
+    """
+    try:
+        return [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise ValueError(f"expected comma-separated integers, got {text!r}") from None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -137,7 +145,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> dict[str, dict[str, Path]]:
     """Runs the harness; returns the summary paths by experiment."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     import torch
 
     from benchmarks import methods as M
@@ -147,16 +156,17 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, Path]]:
     warnings.filterwarnings("ignore", message="Converting a tensor with requires_grad=True to a scalar")
     torch.set_num_threads(max(1, args.threads))
     quick = args.quick
-    try:
+    try:  # every usage error is one line and exit status 2 (argparse's convention), before any work starts
         methods = M.parse_methods(args.methods or ALL_METHODS)
+        n_demos = _ints(args.demos) if args.demos else ([1] if quick else [1, 5, 10, 25, 50])
+        dyn_demos = _ints(args.dyn_demos) if args.dyn_demos else ([1] if quick else [40])
+        robust_budgets = _ints(args.gail_robust_budgets) if args.gail_robust_budgets else None
     except ValueError as err:
-        raise SystemExit(f"error: {err}") from None
+        parser.error(str(err))
     experiments = (args.experiment or ("all" if quick else "demos")).split(",")
     experiments = list(EXPERIMENTS) if experiments == ["all"] else [e.strip() for e in experiments]
     envs = [e.strip() for e in args.env.split(",") if e.strip()]
-    n_demos = _ints(args.demos) if args.demos else ([1] if quick else [1, 5, 10, 25, 50])
     seeds = list(range(args.seeds if args.seeds is not None else (1 if quick else 3)))
-    dyn_demos = _ints(args.dyn_demos) if args.dyn_demos else ([1] if quick else [40])
     name = args.name or f"{'quick' if quick else 'run'}-{datetime.now():%Y%m%d-%H%M%S}"
     harness = dict(QUICK_HARNESS) if quick else {}
     for key in ("eval_episodes", "robust_episodes", "robust_demos", "dyn_heldout"):
@@ -164,12 +174,7 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, Path]]:
             harness[key] = getattr(args, key)
     config = HarnessConfig(
         run_dir=(args.out_root or DEFAULT_RESULTS) / name,
-        method_settings=method_settings(
-            quick,
-            args.gail_steps,
-            args.gail_checkpoint_every,
-            _ints(args.gail_robust_budgets) if args.gail_robust_budgets else None,
-        ),
+        method_settings=method_settings(quick, args.gail_steps, args.gail_checkpoint_every, robust_budgets),
         demo_kind=args.demo_kind,
         progress=not args.no_progress,
         **harness,
@@ -179,7 +184,7 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, Path]]:
     try:
         out = run_experiments(config, experiments, envs, methods, n_demos, seeds, dyn_demos)
     except (UsageError, RunSettingsError) as err:
-        raise SystemExit(f"error: {err}") from None
+        parser.error(str(err))
     for experiment, paths in out.items():
         for kind, path in paths.items():
             print(f"{experiment:10} {kind:8} {path}")

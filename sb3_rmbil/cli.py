@@ -25,7 +25,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_rmbil.lqr_expert import LQR_ENVS, LQRExpert
-from sb3_rmbil.presets import PRESETS
+from sb3_rmbil.presets import PRESETS, make_config
 from sb3_rmbil.rmbil import RMBIL
 
 #: Overrides that make the default preset fit InvertedPendulum-v4 in about a minute on 2 cores.
@@ -45,7 +45,7 @@ def _parse_overrides(pairs: list[str]) -> dict[str, Any]:
     for pair in pairs:
         key, sep, value = pair.partition("=")
         if not sep:
-            raise SystemExit(f"--set expects key=value, got {pair!r}")
+            raise ValueError(f"--set expects key=value, got {pair!r}")
         try:
             out[key] = ast.literal_eval(value)
         except (ValueError, SyntaxError):
@@ -96,10 +96,18 @@ def main(argv: list[str] | None = None) -> float:
     parser.add_argument("--out", help="model file to write (default: runs/rmbil-<env>-<time>.zip); never overwritten")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
-
-    trajs, expert_return, random_return = demonstrations(args.env, args.n_demos, args.seed)
-    overrides = {**(INVERTED_PENDULUM_OVERRIDES if args.env in LQR_ENVS else {}), **_parse_overrides(args.set)}
-    env = gym.make(args.env)
+    # Everything that can be wrong is checked here, before minutes of training: one line, exit status 2.
+    out = Path(args.out or f"runs/rmbil-{args.env}-{datetime.now():%Y%m%d-%H%M%S}.zip")
+    out = out if out.suffix else out.with_suffix(".zip")
+    if out.exists():
+        parser.error(f"--out {out} exists; a model file is never overwritten: choose another path.")
+    try:
+        overrides = {**(INVERTED_PENDULUM_OVERRIDES if args.env in LQR_ENVS else {}), **_parse_overrides(args.set)}
+        make_config(args.preset, **overrides)
+        env = gym.make(args.env)
+        trajs, expert_return, random_return = demonstrations(args.env, args.n_demos, args.seed)
+    except (TypeError, ValueError, gym.error.Error) as err:
+        parser.error(str(err))
     start = time.perf_counter()
     model = RMBIL(
         trajs,
@@ -115,9 +123,9 @@ def main(argv: list[str] | None = None) -> float:
         model.policy, _venv(args.env, args.seed + 1000), n_eval_episodes=args.eval_episodes, warn=False
     )
     normalized = (mean - random_return) / (expert_return - random_return)
-    out = Path(args.out or f"runs/rmbil-{args.env}-{datetime.now():%Y%m%d-%H%M%S}.zip")
     path = model.save(out)
-    print(f"env {args.env}: {len(trajs)} demonstrations, fit in {fit_seconds:.0f} s ({args.preset} preset)")
+    changed = f" with {overrides}" if overrides else ""
+    print(f"env {args.env}: {len(trajs)} demonstrations, fit in {fit_seconds:.0f} s ({args.preset} preset{changed})")
     for r in model.history:
         print(f"  {r.phase:10} {r.status:10} epochs {r.epochs:4d}  loss {r.loss:.3g}  {r.seconds:.0f} s")
     print(f"return: RMBIL {mean:.1f} +/- {std:.1f} | expert {expert_return:.1f} | random {random_return:.1f}")

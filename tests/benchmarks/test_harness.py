@@ -150,7 +150,10 @@ def test_resume_adds_only_missing_cells(bc_run: hconfig.HarnessConfig, monkeypat
     csv = (bc_run.run_dir / "demos" / "returns.csv").read_text().splitlines()
     assert len(csv) == 1 + 2  # header + one episode of each seed
     row = next(line for line in (bc_run.run_dir / "demos" / "table.md").read_text().splitlines() if "| bc | 1 |" in line)
-    assert float(row.split(" | ")[4]) >= 0  # two seeds: a seed std
+    import pandas as pd
+
+    per_seed = pd.read_csv(bc_run.run_dir / "demos" / "returns.csv").groupby("seed")["normalized"].mean()
+    assert float(row.split(" | ")[4]) == pytest.approx(float(np.std(per_seed)), abs=1e-3)  # two seeds: their std
 
 
 def test_resume_refuses_other_settings(bc_run: hconfig.HarnessConfig) -> None:
@@ -183,7 +186,9 @@ def test_dart_noise_is_the_covariance_of_the_learner_error() -> None:
     cov = dart.estimate_noise_covariance(learner, expert)
     np.testing.assert_allclose(cov, true_cov, atol=2e-3)
     np.testing.assert_allclose(dart.estimate_noise_covariance(learner, expert, scale=2.0), 2 * cov)
-    np.testing.assert_array_equal(cov, cov.T)
+    # An uncentred second moment: a biased learner's noise includes its bias (DART's estimate, not a covariance).
+    biased = expert + 0.3
+    np.testing.assert_allclose(dart.estimate_noise_covariance(biased, expert), np.full((3, 3), 0.09), atol=1e-12)
     factor = dart.covariance_factor(cov)
     np.testing.assert_allclose(factor @ factor.T, cov, atol=1e-12)
 
@@ -217,7 +222,7 @@ def test_dart_rollouts_are_labelled_with_clean_expert_actions() -> None:
     venv.seed(0)
     cov = np.eye(3) * 0.01
     trajs, queries, steps, _ = dart.collect_noisy(expert, cov, venv, 2, np.random.default_rng(0))
-    assert len(trajs) == 2 and steps == sum(len(t.acts) for t in trajs) and queries >= steps
+    assert len(trajs) == 2 and steps == sum(len(t.acts) for t in trajs) == 60 and queries == steps
     for t in trajs:
         np.testing.assert_allclose(t.acts, dart.expert_actions(expert, t.obs[:-1]), atol=1e-5)
 

@@ -1,0 +1,100 @@
+"""DART's noise loop end to end, and GAIL's budget, checkpoints, best-checkpoint choice and save/load."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from imitation.data.wrappers import RolloutInfoWrapper
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from benchmarks import methods as M
+from benchmarks.harness import cells
+from benchmarks.methods import dart
+from sb3_rmbil import experts
+
+
+class _OffsetExpert(BasePolicy):
+    """The expert's clean action plus a fixed offset: a learner whose error, hence DART's noise, is known."""
+
+    def __init__(self, expert: BasePolicy, offset: float) -> None:
+        super().__init__(expert.observation_space, expert.action_space)
+        self.expert, self.offset = expert, offset
+
+    def _predict(self, observation: th.Tensor, deterministic: bool = False) -> th.Tensor:
+        return self.expert._predict(observation, True) + self.offset
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=False):  # noqa: ANN001, ANN201
+        """Unclipped, so the offset is exactly the error."""
+        return self.expert.predict(observation, deterministic=True)[0] + self.offset, state
+
+
+def test_dart_loop_estimates_each_round_on_data_the_learner_did_not_see() -> None:
+    expert = experts.load("Hopper-v4")
+    demos = cells.load_demos("Hopper-v4", [0, 1, 2, 3, 4], "stochastic", 40)
+    fitted_on: list[int] = []
+
+    def fit_policy(trajs, round_index: int) -> BasePolicy:
+        fitted_on.append(sum(len(t.acts) for t in trajs))
+        return _OffsetExpert(expert, 0.1 * (round_index + 1))
+
+    def make_venv(seed: int) -> DummyVecEnv:
+        venv = DummyVecEnv([lambda: RolloutInfoWrapper(gym.make("Hopper-v4", max_episode_steps=25))])
+        venv.seed(seed)
+        return venv
+
+    result = dart.run_dart(demos, expert, fit_policy, make_venv, rounds=2, episodes_per_round=2, rng=np.random.default_rng(0))
+    # Round k's noise is the error of round k's learner on held-out data: offset 0.1 (k = 0) and 0.2 (k = 1) per joint.
+    np.testing.assert_allclose(result.rounds[0]["noise_std"], [0.1] * 3, atol=1e-5)
+    np.testing.assert_allclose(result.rounds[1]["noise_std"], [0.2] * 3, atol=1e-5)
+    steps = [r["steps"] for r in result.rounds]
+    # Round 0 fits without the held-out demonstration (4 of 5 x 40 steps), round 1 on all demonstrations (the
+    # round-0 rollouts are its held-out batch), the final fit on everything.
+    assert fitted_on == [160, 200, 200 + sum(steps)] and result.n_transitions == 200 + sum(steps)
+    assert result.env_steps == sum(steps)
+    assert result.expert_queries == 40 + sum(steps)  # the held-out demonstration's states, then one per visited state
+
+
+@pytest.fixture(scope="module")
+def gail_fit() -> M.Learner:
+    from benchmarks import run
+
+    gail = M.make_learner("gail", **{**run.QUICK_METHOD_SETTINGS["gail"], "total_timesteps": 192})
+    gail.fit(cells.load_demos("Hopper-v4", [0], "stochastic", 50), "Hopper-v4", seed=0, progress_bar=False)
+    return gail
+
+
+def test_gail_trains_its_budget_with_a_checkpoint_every_interval(gail_fit) -> None:
+    info = gail_fit.info
+    assert info["env_steps"] == 192 and info["gail_rounds"] == 3 and info["round_steps"] == 64
+    assert [c["label"] for c in info["checkpoints"]] == ["64", "128", "192"]
+    assert [c["steps"] for c in info["checkpoints"]] == [64, 128, 192]
+    best = max(info["checkpoints"], key=lambda c: c["eval_mean"])
+    assert info["best_checkpoint"] == best["label"]
+    names = [name for name, _ in gail_fit.variants("demos")]
+    assert names == ["gail", "gail[192]"]
+    assert [name for name, _ in gail_fit.variants("robustness")] == ["gail", "gail[64]", "gail[128]", "gail[192]"]
+
+
+def test_gail_best_checkpoint_is_the_policy(gail_fit) -> None:
+    obs = np.linspace(-1, 1, 11, dtype=np.float32)
+    best = dict(gail_fit.variants("robustness"))[f"gail[{gail_fit.info['best_checkpoint']}]"]
+    np.testing.assert_array_equal(
+        gail_fit.policy.predict(obs, deterministic=True)[0], best.predict(obs, deterministic=True)[0]
+    )
+
+
+def test_gail_save_load_round_trips(gail_fit, tmp_path: Path) -> None:
+    gail_fit.save(tmp_path)
+    loaded = M.GAILLearner.load(tmp_path, "Hopper-v4", gail_fit.settings)
+    obs = np.linspace(-1, 1, 11, dtype=np.float32)
+    mine, theirs = dict(gail_fit.variants("robustness")), dict(loaded.variants("robustness"))
+    assert list(mine) == list(theirs)
+    for name, policy in mine.items():
+        np.testing.assert_array_equal(
+            policy.predict(obs, deterministic=True)[0], theirs[name].predict(obs, deterministic=True)[0]
+        )

@@ -1,0 +1,27 @@
+"""``python -m benchmarks.run``: usage errors are one line and exit status 2, before any work starts."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from benchmarks import run
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--methods", "bc,nope"], "Unknown method 'nope'"),
+        (["--demos", "1,five"], "comma-separated integers"),
+        (["--experiment", "fig5"], "Unknown experiment 'fig5'"),
+        (["--env", "NoSuchEnv-v0"], "No shipped demonstrations"),
+        (["--demos", "51", "--methods", "bc"], "must be in [1, 50]"),
+    ],
+)
+def test_usage_errors_exit_2(args, message, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        run.main([*args, "--out-root", str(tmp_path), "--name", "r", "--no-progress"])
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
+    assert not any((tmp_path / "r").glob("**/*.json"))  # nothing was started
