@@ -8,96 +8,22 @@ Examples::
     python -m benchmarks.run --quick --out-root /tmp/bench        # every method and experiment, tiny budgets (CI)
 
 Results go to ``<out-root>/<name>/`` (default ``benchmarks/results/``). Re-running with the same ``--name`` resumes:
-finished cells are skipped and never rewritten, and a run refuses settings other than those it started with. See
+finished cells are skipped and never rewritten, and a run refuses settings other than those it started with. The
+settings come from a preset of :data:`benchmarks.harness.presets.HARNESS_PRESETS` (``--quick`` picks ``"quick"``),
+with single fields overridden by the flags. See
 ``docs/benchmarks.md`` for what each output means, and :mod:`benchmarks.experiments` for the folder layout.
 """
 
 from __future__ import annotations
 
 import argparse
-import copy
 import time
 import warnings
 from datetime import datetime
 from pathlib import Path
-from typing import Any
-
-#: The RMBIL configuration of the harness (``rmbil``, ``mbil`` and the dynamics experiment): a preset of
-#: ``sb3_rmbil.presets.PRESETS`` plus overrides of any field of ``sb3_rmbil.presets.RMBILConfig``. The harness passes
-#: ``sample_period=env.unwrapped.dt`` and the env's observation/action spaces itself. Changing it changes the
-#: settings of the run: resume an existing run only with the settings it started with (else pass a new ``--name``).
-RMBIL_CONFIG: dict[str, Any] = {
-    "preset": "default",
-    "overrides": {},
-}
-
-#: ``K_n`` values RMBIL is evaluated at (``model.policy.gain = k`` after one fit; paper Fig. 4: 0.1, 1 and 10).
-RMBIL_EVAL_GAINS: list[float] = [0.1, 1.0, 10.0]
-
-#: Overrides of the other learners' defaults (``benchmarks.methods``: ``BC_DEFAULTS``, ``DARTLearner.defaults``,
-#: ``GAILLearner.defaults``; GAIL's PPO/discriminator settings start from ``GAIL_TUNED``).
-METHOD_SETTINGS: dict[str, dict[str, Any]] = {"bc": {}, "dart": {}, "gail": {}, "mbil": {}}
-
-#: The quick tier (CI): every method and experiment in a few minutes on 2 cores. Nothing here is meant to learn.
-QUICK_RMBIL_OVERRIDES: dict[str, Any] = dict(dynamics_epochs=1, controller_epochs=1, robust_epochs=1, generator_epochs=1)
-QUICK_METHOD_SETTINGS: dict[str, dict[str, Any]] = {
-    "bc": dict(n_batches=20, log_interval=10),
-    "dart": dict(n_batches=20, log_interval=10, rounds=1, max_episode_steps=100),
-    "gail": dict(
-        total_timesteps=128,
-        checkpoint_every=64,
-        checkpoint_eval_episodes=1,
-        n_envs=1,
-        ppo=dict(rollout_steps=64, batch_size=32, n_epochs=1),
-        disc=dict(demo_batch_size=32, gen_replay_buffer_capacity=64, n_disc_updates_per_round=1),
-    ),
-}
-QUICK_HARNESS: dict[str, Any] = dict(
-    eval_episodes=2,
-    robust_episodes=2,
-    robust_steps=100,
-    robust_demos=1,
-    max_demo_steps=200,
-    dyn_heldout=1,
-    dyn_steps=20,
-    eval_envs=2,
-)
 
 ALL_METHODS = "rmbil,mbil,bc,dart,gail"
 DEFAULT_RESULTS = Path(__file__).resolve().parent / "results"
-
-
-def method_settings(
-    quick: bool = False,
-    gail_steps: int | None = None,
-    gail_every: int | None = None,
-    gail_robust_budgets: list[int] | None = None,
-) -> dict[str, dict]:
-    """Per-method settings of the harness: :data:`RMBIL_CONFIG` for rmbil/mbil, :data:`METHOD_SETTINGS` for the rest.
-
-    Args:
-        quick: Apply the quick tier's tiny budgets.
-        gail_steps: GAIL's training budget in env steps (overrides ``total_timesteps``).
-        gail_every: Steps between GAIL checkpoints (overrides ``checkpoint_every``).
-        gail_robust_budgets: GAIL checkpoints evaluated as ``gail[<budget>]`` in the robustness experiment (overrides
-            ``robust_budgets``; None: every checkpoint).
-    """
-    rmbil = dict(preset=RMBIL_CONFIG["preset"], overrides=copy.deepcopy(RMBIL_CONFIG.get("overrides", {})))
-    if quick:
-        rmbil["overrides"].update(QUICK_RMBIL_OVERRIDES)
-    out = {name: copy.deepcopy(s) for name, s in METHOD_SETTINGS.items()}
-    out["rmbil"] = dict(rmbil, eval_gains=list(RMBIL_EVAL_GAINS))
-    out["mbil"] = {**copy.deepcopy(rmbil), **out.get("mbil", {})}
-    if quick:
-        for name, s in QUICK_METHOD_SETTINGS.items():
-            out[name] = {**out.get(name, {}), **copy.deepcopy(s)}
-    if gail_steps is not None:
-        out["gail"]["total_timesteps"] = int(gail_steps)
-    if gail_every is not None:
-        out["gail"]["checkpoint_every"] = int(gail_every)
-    if gail_robust_budgets is not None:
-        out["gail"]["robust_budgets"] = [int(b) for b in gail_robust_budgets]
-    return out
 
 
 def _ints(text: str) -> list[int]:
@@ -152,29 +78,30 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, Path]]:
     from benchmarks import methods as M
     from benchmarks.experiments import EXPERIMENTS, run_experiments
     from benchmarks.harness.config import HarnessConfig, RunSettingsError, UsageError
+    from benchmarks.harness.presets import HARNESS_PRESETS
 
     warnings.filterwarnings("ignore", message="Converting a tensor with requires_grad=True to a scalar")
     torch.set_num_threads(max(1, args.threads))
-    quick = args.quick
+    preset = HARNESS_PRESETS.get("quick" if args.quick else "default")
     try:  # every usage error is one line and exit status 2 (argparse's convention), before any work starts
         methods = M.parse_methods(args.methods or ALL_METHODS)
-        n_demos = _ints(args.demos) if args.demos else ([1] if quick else [1, 5, 10, 25, 50])
-        dyn_demos = _ints(args.dyn_demos) if args.dyn_demos else ([1] if quick else [40])
+        n_demos = _ints(args.demos) if args.demos else list(preset.demos)
+        dyn_demos = _ints(args.dyn_demos) if args.dyn_demos else list(preset.dyn_demos)
         robust_budgets = _ints(args.gail_robust_budgets) if args.gail_robust_budgets else None
     except ValueError as err:
         parser.error(str(err))
-    experiments = (args.experiment or ("all" if quick else "demos")).split(",")
+    experiments = (args.experiment or preset.experiments).split(",")
     experiments = list(EXPERIMENTS) if experiments == ["all"] else [e.strip() for e in experiments]
     envs = [e.strip() for e in args.env.split(",") if e.strip()]
-    seeds = list(range(args.seeds if args.seeds is not None else (1 if quick else 3)))
-    name = args.name or f"{'quick' if quick else 'run'}-{datetime.now():%Y%m%d-%H%M%S}"
-    harness = dict(QUICK_HARNESS) if quick else {}
+    seeds = list(range(args.seeds if args.seeds is not None else preset.seeds))
+    name = args.name or f"{'quick' if args.quick else 'run'}-{datetime.now():%Y%m%d-%H%M%S}"
+    harness = dict(preset.harness)
     for key in ("eval_episodes", "robust_episodes", "robust_demos", "dyn_heldout"):
         if getattr(args, key) is not None:
             harness[key] = getattr(args, key)
     config = HarnessConfig(
         run_dir=(args.out_root or DEFAULT_RESULTS) / name,
-        method_settings=method_settings(quick, args.gail_steps, args.gail_checkpoint_every, robust_budgets),
+        method_settings=preset.method_settings(args.gail_steps, args.gail_checkpoint_every, robust_budgets),
         demo_kind=args.demo_kind,
         progress=not args.no_progress,
         **harness,

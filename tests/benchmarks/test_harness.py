@@ -12,6 +12,7 @@ from benchmarks import experiments
 from benchmarks import methods as M
 from benchmarks.harness import cells, storage
 from benchmarks.harness import config as hconfig
+from benchmarks.harness.presets import HARNESS_PRESETS
 from benchmarks.methods import dart
 
 #: A BC fit of a few batches on one truncated demonstration: seconds.
@@ -330,11 +331,11 @@ def test_gail_budget_flags_reach_the_gail_settings() -> None:
 
     args = ["--gail-steps", "200000", "--gail-checkpoint-every", "50000", "--gail-robust-budgets", "100000,200000"]
     parsed = run.build_parser().parse_args(args)
-    settings = run.method_settings(False, parsed.gail_steps, parsed.gail_checkpoint_every, [100000, 200000])
+    settings = HARNESS_PRESETS["default"].method_settings(parsed.gail_steps, parsed.gail_checkpoint_every, [100000, 200000])
     assert settings["gail"]["total_timesteps"] == 200000 and settings["gail"]["checkpoint_every"] == 50000
     assert settings["gail"]["robust_budgets"] == [100000, 200000]
     assert parsed.gail_robust_budgets == "100000,200000"
-    assert "robust_budgets" not in run.method_settings()["gail"]
+    assert "robust_budgets" not in HARNESS_PRESETS["default"].method_settings()["gail"]
 
 
 def test_dynamics_experiment_checks_only_rmbil_settings(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -352,9 +353,8 @@ def test_dynamics_experiment_checks_only_rmbil_settings(tmp_path: Path, monkeypa
 
 @pytest.mark.parametrize("progress_bar", [False, True])
 def test_gail_round_bar_follows_progress_bar(progress_bar: bool, capsys: pytest.CaptureFixture[str]) -> None:
-    from benchmarks import run
 
-    gail = M.make_learner("gail", **run.QUICK_METHOD_SETTINGS["gail"])
+    gail = M.make_learner("gail", **HARNESS_PRESETS["quick"].methods["gail"])
     trajs = cells.load_demos("Hopper-v4", [0], "stochastic", 50)
     gail.fit(trajs, "Hopper-v4", seed=0, progress_bar=progress_bar)
     assert ("round:" in capsys.readouterr().err) == progress_bar  # imitation's per-round bar

@@ -14,6 +14,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from benchmarks import methods as M
 from benchmarks.harness import cells
+from benchmarks.harness.presets import HARNESS_PRESETS
 from benchmarks.methods import dart
 from sb3_rmbil import experts
 
@@ -61,9 +62,8 @@ def test_dart_loop_estimates_each_round_on_data_the_learner_did_not_see() -> Non
 
 @pytest.fixture(scope="module")
 def gail_fit() -> M.Learner:
-    from benchmarks import run
 
-    gail = M.make_learner("gail", **{**run.QUICK_METHOD_SETTINGS["gail"], "total_timesteps": 192})
+    gail = M.make_learner("gail", **{**HARNESS_PRESETS["quick"].methods["gail"], "total_timesteps": 192})
     gail.fit(cells.load_demos("Hopper-v4", [0], "stochastic", 50), "Hopper-v4", seed=0, progress_bar=False)
     return gail
 
