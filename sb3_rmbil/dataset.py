@@ -67,6 +67,11 @@ def validate_demonstrations(
         check_box(observation_space, "observation space")
     if action_space is not None:
         check_box(action_space, "action space")
+    elif np.issubdtype(np.asarray(trajs[0].acts).dtype, np.integer):
+        raise TypeError(
+            "The demonstrated actions are integers: discrete actions are not supported. RMBIL needs continuous "
+            "(Box) actions, whose effect a Neural ODE can model."
+        )
 
     obs_dim = (
         observation_space.shape[0]

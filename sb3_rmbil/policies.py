@@ -84,6 +84,8 @@ class RMBILPolicy(BasePolicy):
         return self.obs_normalizer.inverse(self.generator.reference(x, deterministic))
 
     def _predict(self, observation: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
+        if not bool(torch.isfinite(observation).all()):
+            raise ValueError("The observation holds NaN or inf; RMBIL's policy would return NaN actions.")
         x = self.obs_normalizer(observation.float())
         x_ref = self.generator.reference(x, deterministic)
         return self.act_normalizer.inverse(self.controller.track(x, x_ref, self._gain))

@@ -8,8 +8,11 @@ how and why it differs); ``"tiny"`` is for tests and smoke runs. Any field can b
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Any
+
+import numpy as np
 
 from sb3_rmbil.dynamics import DYNAMICS_STRUCTURES, SOLVERS
 from sb3_rmbil.networks import ACTIVATIONS
@@ -109,6 +112,8 @@ class RMBILConfig:
     max_grad_norm: float | None = 10.0
 
     def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):  # types first, so every check below compares numbers
+            object.__setattr__(self, f.name, _checked_type(f.name, f.type, getattr(self, f.name)))
         SOLVERS.check(self.solver)
         ACTIVATIONS.check(self.activation)
         DYNAMICS_STRUCTURES.check(self.dynamics_structure)
@@ -116,27 +121,60 @@ class RMBILConfig:
         NOISE_TARGETS.check(self.noise_target)
         if self.gain <= 0:
             raise ValueError(f"gain (K_n) must be > 0, got {self.gain}; the paper trains with 0.1.")
-        if self.horizon < 1:
-            raise ValueError(f"horizon (tau) must be >= 1, got {self.horizon}.")
-        for name in ("generator_noise", "horizon_curriculum", "action_consistency", "dynamics_weight_decay"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}.")
         if self.sigma_x < 0:
             raise ValueError(f"sigma_x must be >= 0, got {self.sigma_x}; use 0 for MBIL.")
-        for name in ("batch_size", "latent_dim", "substeps", "lr_decay_every"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}.")
-        if self.windows_per_epoch is not None and self.windows_per_epoch < 1:
-            raise ValueError(f"windows_per_epoch must be >= 1 or None, got {self.windows_per_epoch}.")
-        for name in ("dynamics_epochs", "controller_epochs", "robust_epochs", "generator_epochs"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}.")
-        for name in ("dynamics_hidden", "controller_hidden", "generator_hidden"):
-            object.__setattr__(self, name, tuple(int(w) for w in getattr(self, name)))
+        for names, low, strict in _RANGES:
+            for name in names:
+                value = getattr(self, name)
+                if value is not None and (value <= low if strict else value < low):
+                    raise ValueError(f"{name} must be {'>' if strict else '>='} {low}, got {value}.")
+        if not 0 < self.lr_decay <= 1:
+            raise ValueError(f"lr_decay must be in (0, 1], got {self.lr_decay}.")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-serializable view (tuples become lists)."""
         return dataclasses.asdict(self)
+
+
+#: Bounds of the numeric fields: ``(names, lower bound, strict)``; None (where allowed) is not checked.
+_RANGES: tuple[tuple[tuple[str, ...], float, bool], ...] = (
+    (("dynamics_lr", "controller_lr", "generator_lr", "rtol", "atol", "max_grad_norm"), 0, True),
+    (("horizon", "batch_size", "latent_dim", "substeps", "lr_decay_every", "windows_per_epoch"), 1, False),
+    (("dynamics_epochs", "controller_epochs", "robust_epochs", "generator_epochs", "horizon_curriculum"), 0, False),
+    (("dynamics_tol", "controller_tol", "robust_tol", "generator_tol", "kl_weight"), 0, False),
+    (("action_consistency", "generator_noise", "dynamics_weight_decay"), 0, False),
+)
+
+#: What a value of each annotated type must be, for messages, with an example.
+_TYPE_HINTS = {
+    "int": "an integer",
+    "float": "a number",
+    "str": "a string",
+    "bool": "True or False",
+    "tuple[int, ...]": "a sequence of layer widths, e.g. (256, 256)",
+    "int | None": "an integer or None",
+    "float | None": "a number or None",
+}
+
+
+def _checked_type(name: str, annotation: str, value: Any) -> Any:
+    """``value`` if it fits ``annotation`` (layer widths as a tuple of ints); raises ``TypeError`` naming the fix."""
+    is_int = isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+    is_number = is_int or (isinstance(value, (float, np.floating)) and math.isfinite(value))
+    if annotation.endswith("| None") and value is None:
+        return None
+    kind = annotation.removesuffix(" | None")
+    if kind == "int" and is_int:
+        return int(value)
+    if kind == "float" and is_number:
+        return float(value)
+    if kind == "str" and isinstance(value, str) or kind == "bool" and isinstance(value, (bool, np.bool_)):
+        return value
+    if kind == "tuple[int, ...]" and isinstance(value, (list, tuple)):
+        widths = [_checked_type(name, "int", w) for w in value]
+        if all(w >= 1 for w in widths):
+            return tuple(widths)
+    raise TypeError(f"{name} must be {_TYPE_HINTS[annotation]}, got {value!r} ({type(value).__name__}).")
 
 
 #: Fields that shape the networks: a trained model cannot take other values (see :meth:`sb3_rmbil.RMBIL.with_settings`).

@@ -92,6 +92,11 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
         if sample_period is not None and not (math.isfinite(sample_period) and sample_period > 0):
             raise ValueError(f"sample_period must be a finite positive number of seconds, got {sample_period}.")
         self.sample_period = float(sample_period) if sample_period is not None else 1.0
+        if rng is not None and not isinstance(rng, np.random.Generator):
+            raise TypeError(
+                f"rng must be a numpy.random.Generator (as in imitation), e.g. rng=np.random.default_rng(0), "
+                f"got {type(rng).__name__}."
+            )
         self.rng = rng if rng is not None else np.random.default_rng()
         self.device = get_device(device)
         self.observation_space = observation_space

@@ -30,3 +30,28 @@ def test_overrides_and_errors() -> None:
     with pytest.raises(ValueError, match="K_n"):
         RMBILConfig(gain=0.0)
     assert set(PRESETS) >= {"paper", "default", "tiny"}
+
+
+@pytest.mark.parametrize(
+    ("overrides", "error", "message"),
+    [
+        (dict(dynamics_hidden=256), TypeError, "dynamics_hidden must be a sequence of layer widths"),
+        (dict(dynamics_hidden=(64, 0)), TypeError, "dynamics_hidden"),
+        (dict(horizon="5"), TypeError, "horizon must be an integer"),
+        (dict(dynamics_epochs=2.5), TypeError, "dynamics_epochs must be an integer"),
+        (dict(adjoint=1), TypeError, "adjoint must be True or False"),
+        (dict(controller_lr=-1e-3), ValueError, "controller_lr must be > 0"),
+        (dict(dynamics_tol=-1.0), ValueError, "dynamics_tol must be >= 0"),
+        (dict(lr_decay=1.5), ValueError, "lr_decay must be in"),
+        (dict(max_grad_norm=0.0), ValueError, "max_grad_norm must be > 0"),
+        (dict(gain=float("nan")), TypeError, "gain must be a number"),
+    ],
+)
+def test_types_and_ranges_are_checked_before_training(overrides, error, message) -> None:
+    with pytest.raises(error, match=message):
+        make_config("default", **overrides)
+
+
+def test_valid_values_are_normalized() -> None:
+    cfg = make_config("default", dynamics_hidden=[64, 64], gain=1, max_grad_norm=None, windows_per_epoch=None)
+    assert cfg.dynamics_hidden == (64, 64) and isinstance(cfg.gain, float) and cfg.max_grad_norm is None

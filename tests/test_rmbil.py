@@ -162,6 +162,18 @@ def test_loading_refuses_pickled_objects(fitted, tmp_path) -> None:
         RMBIL.load(evil)
 
 
+def test_loading_weights_that_do_not_match_the_json_raises_value_error(fitted, tmp_path) -> None:
+    path = fitted.save(tmp_path / "model.zip")
+    edited = tmp_path / "edited.zip"
+    with zipfile.ZipFile(path) as src, zipfile.ZipFile(edited, "w") as dst:
+        meta = json.loads(src.read("rmbil.json"))
+        meta["config"]["dynamics_hidden"] = [7]
+        dst.writestr("rmbil.json", json.dumps(meta))
+        dst.writestr("state.pth", src.read("state.pth"))
+    with pytest.raises(ValueError, match="do not match the hyperparameters"):
+        RMBIL.load(edited)
+
+
 def test_losses_are_recorded_through_the_imitation_logger(demos, tmp_path) -> None:
     logger = imit_logger.configure(str(tmp_path), ["csv"])
     RMBIL(demos, custom_logger=logger, **FAST).learn(progress_bar=False)
@@ -296,3 +308,19 @@ def test_windows_per_epoch_fixes_the_cost_of_an_epoch(demos) -> None:
     assert model.train_dynamics(2, progress_bar=False).batches == 6
     with pytest.raises(ValueError, match="windows_per_epoch"):
         RMBIL(demos, **{**FAST, "windows_per_epoch": 0})
+
+
+def test_rng_must_be_a_generator(demos) -> None:
+    with pytest.raises(TypeError, match="np.random.default_rng"):
+        RMBIL(demos, rng=0, **FAST)
+
+
+def test_discrete_actions_are_refused_by_name() -> None:
+    traj = types.Trajectory(obs=np.zeros((11, 2)), acts=np.zeros(10, dtype=np.int64), infos=None, terminal=True)
+    with pytest.raises(TypeError, match="discrete actions are not supported"):
+        RMBIL([traj], **FAST)
+
+
+def test_predict_refuses_nan_observations(fitted) -> None:
+    with pytest.raises(ValueError, match="NaN"):
+        fitted.policy.predict(np.array([np.nan, 0.0], np.float32), deterministic=True)
