@@ -12,6 +12,8 @@ and whose later episodes continue that generator):
 * robustness evaluation: ``ROBUST_EVAL_SEED + 1000 * training seed`` (:mod:`benchmarks.experiments.robustness`,
   ablations);
 * GAIL checkpoint selection: ``GAIL_CHECKPOINT_EVAL_SEED + 1000 * training seed`` (:mod:`benchmarks.methods.gail`);
+* tuning evaluation (BC tuning sweep, ``benchmarks/ablations/bc_tuning.py``): ``TUNE_EVAL_SEED + 1000 * tuning seed``,
+  with tuning seeds of 100 and above, which no harness run trains with;
 * DART's noisy expert rollouts: 31-bit seeds drawn from the fit's ``np.random.default_rng(training seed)``;
 * the main job (``python -m sb3_rmbil``): LQR demonstrations from ``seed``, evaluation from ``seed + 1000``.
 
@@ -27,6 +29,10 @@ DEMOS_EVAL_SEED = 1_000_000
 ROBUST_EVAL_SEED = 2_000_000
 #: Base of the stream GAIL uses to choose its best checkpoint (kept apart from the final evaluation).
 GAIL_CHECKPOINT_EVAL_SEED = 3_000_000
+#: Base of the stream the tuning sweeps evaluate on (tuning seeds, never the harness's evaluation stream).
+TUNE_EVAL_SEED = 4_000_000
+#: Training seeds of tuning sweeps start here; harness runs use 0, 1, 2, ...
+TUNING_SEEDS_FROM = 100
 #: Reset seed of the shipped reference returns, and the action seed of their random policy.
 REFERENCE_EVAL_SEED = 10_000
 REFERENCE_RANDOM_SEED = 20_000
@@ -46,7 +52,13 @@ def check_disjoint(training_seeds: int = 100, episodes: int = 100) -> None:
     used: dict[int, str] = {s: "demonstrations" for s in range(DEMO_SEEDS_BELOW)}
     for s in range(REFERENCE_EVAL_SEED, REFERENCE_EVAL_SEED + episodes):
         used[s] = "reference returns"
-    for name, base in (("demos", DEMOS_EVAL_SEED), ("robustness", ROBUST_EVAL_SEED), ("gail", GAIL_CHECKPOINT_EVAL_SEED)):
+    streams = (
+        ("demos", DEMOS_EVAL_SEED),
+        ("robustness", ROBUST_EVAL_SEED),
+        ("gail", GAIL_CHECKPOINT_EVAL_SEED),
+        ("tuning", TUNE_EVAL_SEED),
+    )
+    for name, base in streams:
         for t in range(training_seeds):
             for s in range(eval_seed(base, t), eval_seed(base, t) + episodes):
                 if s in used:

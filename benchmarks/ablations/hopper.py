@@ -131,7 +131,7 @@ def run_bc_cell(n_demos: int, seed: int, episodes: int, kind: str, save_to: Path
     start = time.perf_counter()
     policy = train_bc(
         demos.load(ENV_ID, n_demos, kind=kind), env.observation_space, env.action_space, seed, BC_DEFAULTS, progress_bar=False
-    )
+    ).policy
     seconds = time.perf_counter() - start
     if save_to is not None:
         save_to.parent.mkdir(parents=True, exist_ok=True)

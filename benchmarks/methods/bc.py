@@ -1,8 +1,10 @@
-"""Behavioural cloning with ``imitation``'s ``bc.BC`` on the 4 x 320 ELU policy."""
+"""Behavioural cloning with ``imitation``'s ``bc.BC`` on the 4 x 320 ELU policy: its loss or the MSE of the mean
+action, L2 weight decay, training length in passes over the data, and the epoch chosen on held-out demonstrations."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import dataclasses
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -12,13 +14,114 @@ import torch as th
 from imitation.algorithms import bc
 from imitation.data import rollout, types
 from imitation.util import logger as imit_logger
-from stable_baselines3.common.policies import ActorCriticPolicy
+from imitation.util import util
+from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 
 from benchmarks.methods.base import Learner
 from benchmarks.methods.evaluation import env_spaces
 from benchmarks.methods.policies import load_policy_state, make_policy, save_policy_state
+from sb3_rmbil.registry import Registry
 
-BC_DEFAULTS: dict[str, Any] = dict(n_batches=6000, batch_size=256, lr=1e-3, ent_weight=1e-3, l2_weight=0.0, log_interval=500)
+#: Every BC setting with its default (``BCLearner.defaults``); chosen by the protocol of ``docs/benchmarks.md``.
+BC_DEFAULTS: dict[str, Any] = dict(
+    loss="mse",
+    n_epochs=50,
+    n_batches=None,
+    batch_size=256,
+    lr=1e-3,
+    ent_weight=1e-3,
+    l2_weight=1e-3,
+    validation_fraction=0.2,
+    log_interval=500,
+)
+
+
+@dataclasses.dataclass
+class MSELossCalculator:
+    """imitation's BC loss hook with the squared error of the policy's mean action (deterministic BC).
+
+    The L2 term is imitation's (``l2_weight * sum(w^2) / 2`` over the policy's parameters), whose gradient is that of
+    Adam's coupled ``weight_decay=l2_weight``.
+    """
+
+    l2_weight: float
+
+    def __call__(self, policy: ActorCriticPolicy, obs: Any, acts: Any) -> bc.BCTrainingMetrics:
+        tensor_obs = util.safe_to_tensor(types.maybe_unwrap_dictobs(obs))
+        acts = util.safe_to_tensor(acts)
+        mse = th.mean((policy.get_distribution(tensor_obs).mode() - acts) ** 2)
+        l2_norm = sum(th.sum(th.square(w)) for w in policy.parameters()) / 2
+        l2_loss = self.l2_weight * l2_norm
+        zero = th.zeros((), device=mse.device)
+        return bc.BCTrainingMetrics(
+            neglogp=zero, entropy=None, ent_loss=zero, prob_true_act=zero, l2_norm=l2_norm, l2_loss=l2_loss, loss=mse + l2_loss
+        )
+
+
+#: BC losses by name: imitation's Gaussian log-likelihood (+ entropy and L2 terms), or the MSE of the mean action.
+LOSSES: Registry[Callable[[dict[str, Any]], Any]] = Registry(
+    "BC loss",
+    {
+        "nll": lambda s: bc.BehaviorCloningLossCalculator(float(s["ent_weight"]), float(s["l2_weight"])),
+        "mse": lambda s: MSELossCalculator(float(s["l2_weight"])),
+    },
+)
+
+
+def split_heldout(demos: Sequence[types.Trajectory], fraction: float) -> tuple[list[types.Trajectory], np.ndarray, np.ndarray]:
+    """Splits demonstrations into a training part and held-out states.
+
+    With two or more trajectories, the last ``max(1, round(fraction * n))`` (at most ``n - 1``) are held out whole;
+    with one, its last ``fraction`` of the steps.
+
+    Returns:
+        ``(training trajectories, held-out observations, held-out recorded actions)``.
+
+    Raises:
+        ValueError: For a fraction outside (0, 1) or a trajectory too short to split.
+    """
+    if not 0 < fraction < 1:
+        raise ValueError(f"heldout_fraction must be in (0, 1), got {fraction}")
+    demos = list(demos)
+    if len(demos) >= 2:
+        n_held = min(max(1, round(fraction * len(demos))), len(demos) - 1)
+        train, held = demos[:-n_held], demos[-n_held:]
+        obs = np.concatenate([np.asarray(t.obs[:-1], dtype=np.float32) for t in held])
+        acts = np.concatenate([np.asarray(t.acts, dtype=np.float32) for t in held])
+        return train, obs, acts
+    (traj,) = demos
+    T = len(traj.acts)
+    if T < 2:
+        raise ValueError("a single demonstration needs at least 2 steps to hold some out.")
+    k = min(max(1, int(round(T * (1 - fraction)))), T - 1)
+    train = [types.Trajectory(obs=traj.obs[: k + 1], acts=traj.acts[:k], infos=None, terminal=False)]
+    return train, np.asarray(traj.obs[k:T], dtype=np.float32), np.asarray(traj.acts[k:], dtype=np.float32)
+
+
+def action_mse(policy: BasePolicy, obs: np.ndarray, acts: np.ndarray) -> float:
+    """Mean squared error of ``policy``'s deterministic actions on ``obs`` against ``acts`` (raw units, unclipped)."""
+    with th.no_grad():
+        mean = policy.get_distribution(th.as_tensor(obs)).mode().numpy()
+    return float(np.mean((mean - np.asarray(acts)) ** 2))
+
+
+@dataclasses.dataclass
+class BCFit:
+    """A fitted BC policy and how it was selected.
+
+    Attributes:
+        policy: The policy (evaluation mode).
+        gradient_steps: Batches trained.
+        selected_epoch: The epoch whose weights were kept (lowest held-out action MSE), or None without selection.
+        validation_mse: Held-out action MSE of the kept weights (None without a validation split).
+        validation_curve: Held-out action MSE after each epoch.
+    """
+
+    policy: ActorCriticPolicy
+    gradient_steps: int
+    selected_epoch: int | None = None
+    validation_mse: float | None = None
+    validation_curve: list[float] = dataclasses.field(default_factory=list)
 
 
 def train_bc(
@@ -29,24 +132,31 @@ def train_bc(
     settings: dict[str, Any],
     logger: imit_logger.HierarchicalLogger | None = None,
     progress_bar: bool = True,
-) -> ActorCriticPolicy:
+) -> BCFit:
     """Fits a fresh 4 x 320 ELU policy with ``imitation``'s ``bc.BC`` (observations normalized with demo statistics).
+
+    With ``validation_fraction > 0`` that share of the demonstrations (whole trajectories when there are two or more)
+    is held out, and the weights of the epoch with the lowest held-out action MSE are kept: model selection without
+    any environment return. The statistics of the input normalization are those of the training part.
 
     Args:
         demos: Trajectories to clone.
         observation_space: Env observation space.
         action_space: Env action space.
         seed: Seed of the initialisation and of the batch sampling.
-        settings: ``n_batches``, ``batch_size``, ``lr``, ``ent_weight``, ``l2_weight``, ``log_interval``
-            (see :data:`BC_DEFAULTS`).
+        settings: See :data:`BC_DEFAULTS`: ``loss`` (:data:`LOSSES`), ``n_epochs`` passes over the training part
+            (or ``n_batches`` batches when set), ``batch_size``, ``lr``, ``l2_weight`` (L2 on the weights, both
+            losses), ``ent_weight`` (``"nll"`` only), ``validation_fraction``, ``log_interval``.
         logger: imitation logger (quiet when None).
         progress_bar: Show BC's progress bar.
 
     Returns:
-        The trained policy, in evaluation mode.
+        A :class:`BCFit`.
     """
     th.manual_seed(seed)
-    transitions = rollout.flatten_trajectories(list(demos))
+    fraction = float(settings["validation_fraction"])
+    train, val_obs, val_acts = split_heldout(demos, fraction) if fraction > 0 else (list(demos), None, None)
+    transitions = rollout.flatten_trajectories(train)
     policy = make_policy(observation_space, action_space, "demo")
     policy.features_extractor.set_statistics(transitions.obs)
     trainer = bc.BC(
@@ -62,15 +172,38 @@ def train_bc(
         device="cpu",
         custom_logger=logger or imit_logger.configure(format_strs=[]),
     )
-    trainer.train(n_batches=int(settings["n_batches"]), progress_bar=progress_bar, log_interval=int(settings["log_interval"]))
+    trainer.loss_calculator = LOSSES.get(settings["loss"])(settings)
+    curve: list[float] = []
+    best: dict[str, Any] = {}
+
+    def select() -> None:
+        if val_obs is None:
+            return
+        curve.append(action_mse(policy, val_obs, val_acts))
+        if curve[-1] <= min(curve):
+            best.update(epoch=len(curve), state={k: v.detach().clone() for k, v in policy.state_dict().items()})
+
+    batches_per_epoch = -(-len(transitions) // trainer.minibatch_size)
+    if settings["n_batches"] is not None:
+        length = dict(n_batches=int(settings["n_batches"]))
+        steps = int(settings["n_batches"])
+    else:
+        length = dict(n_epochs=int(settings["n_epochs"]))
+        steps = int(settings["n_epochs"]) * batches_per_epoch
+    trainer.train(**length, on_epoch_end=select, progress_bar=progress_bar, log_interval=int(settings["log_interval"]))
+    if val_obs is not None:
+        if not curve or curve[-1] != action_mse(policy, val_obs, val_acts):  # n_batches may end mid-epoch
+            select()
+        policy.load_state_dict(best["state"])
     policy.set_training_mode(False)
-    return policy
+    return BCFit(policy, steps, best.get("epoch"), min(curve) if curve else None, curve)
 
 
 class BCLearner(Learner):
     """Behavioural cloning with ``imitation``'s ``bc.BC`` (log-likelihood + entropy loss); evaluated deterministic.
 
-    Settings: see :data:`BC_DEFAULTS` (``n_batches`` gradient steps of ``batch_size``, Adam at ``lr``).
+    Settings: see :data:`BC_DEFAULTS` and :func:`train_bc` (loss, training length in passes over the data, Adam's
+    weight decay, and the held-out split whose action error selects the epoch).
     """
 
     name = "bc"
@@ -78,8 +211,14 @@ class BCLearner(Learner):
 
     def _fit(self, demos, env_id, seed, *, logger, progress_bar) -> dict[str, Any]:
         obs_space, act_space, _ = env_spaces(env_id)
-        self._policy = train_bc(demos, obs_space, act_space, seed, self.settings, logger, progress_bar)
-        return dict(gradient_steps=int(self.settings["n_batches"]))
+        fit = train_bc(demos, obs_space, act_space, seed, self.settings, logger, progress_bar)
+        self._policy = fit.policy
+        return dict(
+            gradient_steps=fit.gradient_steps,
+            selected_epoch=fit.selected_epoch,
+            validation_mse=fit.validation_mse,
+            validation_curve=fit.validation_curve,
+        )
 
     def save(self, directory: str | Path) -> None:
         """Writes ``policy.pt`` (the state dict)."""

@@ -35,7 +35,7 @@ from imitation.data.wrappers import RolloutInfoWrapper
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
-from benchmarks.methods.bc import BC_DEFAULTS, BCLearner, train_bc
+from benchmarks.methods.bc import BC_DEFAULTS, BCLearner, split_heldout, train_bc
 from benchmarks.methods.evaluation import env_spaces
 from sb3_rmbil import experts
 
@@ -147,36 +147,6 @@ def collect_noisy(
         )
     returns = [float(np.sum(t.rews)) for t in trajs]
     return labelled, noisy.queries, int(sum(len(t.acts) for t in trajs)), returns
-
-
-def split_heldout(demos: Sequence[types.Trajectory], fraction: float) -> tuple[list[types.Trajectory], np.ndarray, np.ndarray]:
-    """Splits demonstrations into a training part and held-out states.
-
-    With two or more trajectories, the last ``max(1, round(fraction * n))`` (at most ``n - 1``) are held out whole;
-    with one, its last ``fraction`` of the steps.
-
-    Returns:
-        ``(training trajectories, held-out observations, held-out recorded actions)``.
-
-    Raises:
-        ValueError: For a fraction outside (0, 1) or a trajectory too short to split.
-    """
-    if not 0 < fraction < 1:
-        raise ValueError(f"heldout_fraction must be in (0, 1), got {fraction}")
-    demos = list(demos)
-    if len(demos) >= 2:
-        n_held = min(max(1, round(fraction * len(demos))), len(demos) - 1)
-        train, held = demos[:-n_held], demos[-n_held:]
-        obs = np.concatenate([np.asarray(t.obs[:-1], dtype=np.float32) for t in held])
-        acts = np.concatenate([np.asarray(t.acts, dtype=np.float32) for t in held])
-        return train, obs, acts
-    (traj,) = demos
-    T = len(traj.acts)
-    if T < 2:
-        raise ValueError("DART: a single demonstration needs at least 2 steps to hold some out.")
-    k = min(max(1, int(round(T * (1 - fraction)))), T - 1)
-    train = [types.Trajectory(obs=traj.obs[: k + 1], acts=traj.acts[:k], infos=None, terminal=False)]
-    return train, np.asarray(traj.obs[k:T], dtype=np.float32), np.asarray(traj.acts[k:], dtype=np.float32)
 
 
 @dataclass
@@ -293,10 +263,13 @@ class DARTLearner(BCLearner):
         obs_space, act_space, _ = env_spaces(env_id)
         expert = experts.load(env_id)
         s = self.settings
+        steps: list[int] = []  # gradient steps of each BC fit
 
         def fit_policy(trajs: Sequence[types.Trajectory], round_index: int) -> BasePolicy:
             with logger.accumulate_means(f"dart_round_{round_index}"):
-                return train_bc(trajs, obs_space, act_space, seed + 7919 * round_index, s, logger, progress_bar)
+                fit = train_bc(trajs, obs_space, act_space, seed + 7919 * round_index, s, logger, progress_bar)
+            steps.append(fit.gradient_steps)
+            return fit.policy
 
         def make_venv(venv_seed: int) -> VecEnv:
             venv = DummyVecEnv([lambda: RolloutInfoWrapper(gym.make(env_id, max_episode_steps=s["max_episode_steps"]))])
@@ -318,7 +291,7 @@ class DARTLearner(BCLearner):
         return dict(
             env_steps=result.env_steps,
             expert_queries=result.expert_queries,
-            gradient_steps=int(s["n_batches"]) * (int(s["rounds"]) + 1),
+            gradient_steps=int(sum(steps)),
             dart_rounds=result.rounds,
             final_transitions=result.n_transitions,
         )

@@ -1,0 +1,110 @@
+"""The tuning sweep behind the harness's BC defaults (issue #13), on tuning seeds kept apart from every evaluation.
+
+Each cell is (env, loss, l2_weight, number of demonstrations, tuning seed): one BC fit of ``--epochs`` passes whose
+epoch is chosen by held-out action MSE (``benchmarks.methods.bc.train_bc``), then ``--episodes`` episodes on the
+tuning stream (:data:`benchmarks.seeds.TUNE_EVAL_SEED`; tuning seeds start at
+:data:`benchmarks.seeds.TUNING_SEEDS_FROM`, which no harness run trains with). A cell records both numbers, so the
+table can say which criterion picks which setting, and how many environment returns the tuning saw.
+
+Run ``python -m benchmarks.ablations.bc_tuning --env Hopper-v4 --demos 50 --seeds 1``; finished cells are skipped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from benchmarks.harness.cells import demo_indices, load_demos, n_shipped
+from benchmarks.harness.storage import env_tag, write_json_once
+from benchmarks.methods.bc import BC_DEFAULTS, train_bc
+from benchmarks.methods.evaluation import env_spaces, evaluate_returns
+from benchmarks.seeds import TUNE_EVAL_SEED, TUNING_SEEDS_FROM, eval_seed
+from sb3_rmbil import demos
+
+LOSSES = ("mse", "nll")
+L2_WEIGHTS = (0.0, 1e-4, 1e-3, 1e-2)
+
+
+def run_cell(env_id: str, loss: str, l2: float, n_demos: int, seed: int, epochs: int, episodes: int) -> dict:
+    """Fits and evaluates one tuning cell; returns its record."""
+    obs_space, act_space, _ = env_spaces(env_id)
+    indices = demo_indices(n_demos, seed, n_shipped(env_id))
+    settings = dict(BC_DEFAULTS, loss=loss, l2_weight=l2, n_epochs=epochs)
+    start = time.perf_counter()
+    fit = train_bc(load_demos(env_id, indices), obs_space, act_space, seed, settings, progress_bar=False)
+    seconds = time.perf_counter() - start
+    returns, lengths = evaluate_returns(fit.policy, env_id, episodes, eval_seed(TUNE_EVAL_SEED, seed))
+    return dict(
+        env_id=env_id,
+        loss=loss,
+        l2_weight=l2,
+        n_demos=n_demos,
+        seed=seed,
+        settings=settings,
+        demo_indices=indices,
+        fit_seconds=seconds,
+        selected_epoch=fit.selected_epoch,
+        validation_mse=fit.validation_mse,
+        validation_curve=fit.validation_curve,
+        returns=returns,
+        lengths=lengths,
+        normalized=float(np.mean(demos.normalize_return(env_id, np.array(returns)))),
+    )
+
+
+def table(cells: list[dict]) -> str:
+    """Markdown: per setting, held-out action MSE (the selection criterion) and the tuning return."""
+    lines = [
+        "| env | demos | loss | l2_weight | seeds | held-out action MSE | selected epoch | tuning normalized return |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    key = lambda c: (c["env_id"], c["n_demos"], c["loss"], c["l2_weight"])  # noqa: E731
+    for k, group in itertools.groupby(sorted(cells, key=key), key=key):
+        group = list(group)
+        lines.append(
+            f"| {k[0]} | {k[1]} | {k[2]} | {k[3]:g} | {len(group)} | {np.mean([c['validation_mse'] for c in group]):.4f} "
+            f"| {'/'.join(str(c['selected_epoch']) for c in group)} | {np.mean([c['normalized'] for c in group]):.3f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--env", default="Hopper-v4")
+    parser.add_argument("--demos", default="50")
+    parser.add_argument("--seeds", type=int, default=1, help=f"tuning seeds {TUNING_SEEDS_FROM}..")
+    parser.add_argument("--losses", default=",".join(LOSSES))
+    parser.add_argument("--l2", default=",".join(f"{w:g}" for w in L2_WEIGHTS))
+    parser.add_argument("--epochs", type=int, default=100)
+    parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--run", type=Path, default=Path("benchmarks/results/bc_tuning"))
+    parser.add_argument("--table", action="store_true", help="only print the table of the finished cells")
+    args = parser.parse_args()
+    cells_dir = args.run / "cells"
+    if not args.table:
+        torch.set_num_threads(1)
+        for n in [int(v) for v in args.demos.split(",")]:
+            for seed in range(TUNING_SEEDS_FROM, TUNING_SEEDS_FROM + args.seeds):
+                for loss in args.losses.split(","):
+                    for l2 in [float(v) for v in args.l2.split(",")]:
+                        path = cells_dir / env_tag(args.env) / f"{loss}_l2{l2:g}_n{n}_s{seed}_e{args.epochs}.json"
+                        if path.exists():
+                            continue
+                        record = run_cell(args.env, loss, l2, n, seed, args.epochs, args.episodes)
+                        write_json_once(path, record)
+                        print(
+                            f"{path.name}: val MSE {record['validation_mse']:.4f}, normalized {record['normalized']:.3f}",
+                            flush=True,
+                        )
+    cells = [json.loads(p.read_text()) for p in sorted(cells_dir.glob("**/*.json"))]
+    print(table(cells), end="")
+
+
+if __name__ == "__main__":
+    main()
