@@ -15,16 +15,21 @@ Each ``.npz`` (written with ``np.savez_compressed``, read with ``allow_pickle=Fa
 Why two kinds: with deterministic demonstrations the action is a function of the state, so a dynamics model learned
 from them cannot tell what an action does on its own; the stochastic ones excite the dynamics.
 
+:func:`to_minari` and :func:`from_minari` write and read Farama's Minari datasets (the ``minari`` extra).
+
 Regenerate (bit for bit) with ``python -m benchmarks.experts.make_demos --env Hopper-v4`` (``--check`` compares instead).
 """
 
 from __future__ import annotations
 
 import json
+import warnings
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from imitation.data import types
 from imitation.data.types import TrajectoryWithRew
 
 from sb3_rmbil.registry import Registry
@@ -178,3 +183,107 @@ def normalize_return(env_id: str, R: float | np.ndarray, termination: str = "hon
     r_exp, r_rand = ref["expert"][key]["mean"], ref["random"][key]["mean"]
     out = (np.asarray(R, dtype=np.float64) - r_rand) / (r_exp - r_rand)
     return float(out) if np.ndim(out) == 0 else out
+
+
+# ---------------------------------------------------------------------------------------------------------- Minari
+def _minari() -> Any:
+    try:
+        import minari
+    except ImportError:
+        raise ImportError('Minari datasets need the minari extra: pip install "sb3_rmbil[minari]"') from None
+    return minari
+
+
+def _obs_to_buffer(obs: Any) -> Any:
+    return {k: np.asarray(v) for k, v in obs.items()} if isinstance(obs, types.DictObs) else np.asarray(obs)
+
+
+def _obs_from_episode(obs: Any) -> Any:
+    return types.DictObs({k: np.asarray(v) for k, v in obs.items()}) if isinstance(obs, dict) else np.asarray(obs)
+
+
+def to_minari(
+    trajectories: Sequence[types.Trajectory],
+    env_id: str,
+    dataset_id: str,
+    *,
+    algorithm_name: str | None = None,
+    author: str | None = None,
+) -> Any:
+    """Writes ``trajectories`` as a new local Minari dataset (under ``MINARI_DATASETS_PATH``, else ``~/.minari``).
+
+    Nothing is rolled out and nothing is downloaded: the dataset holds exactly these episodes. Rewards are the
+    trajectories' own (zeros for a plain ``Trajectory``); the last step is a termination if ``traj.terminal``, else a
+    truncation.
+
+    Example:
+        >>> demos.to_minari(demos.load("Hopper-v4", 50), "Hopper-v4", "hopper-sb3rmbil-stochastic-v0")
+
+    Args:
+        trajectories: imitation trajectories (flat or ``DictObs`` observations).
+        env_id: The Gymnasium id they come from (the dataset records its spec and spaces).
+        dataset_id: A new Minari id, ``(env_name-)(dataset_name)(-v(version))``.
+        algorithm_name: Recorded in the dataset's metadata.
+        author: Recorded in the dataset's metadata.
+
+    Returns:
+        The ``minari.MinariDataset``.
+
+    Raises:
+        FileExistsError: If a local dataset ``dataset_id`` exists (it is never overwritten).
+        ValueError: For no trajectories.
+    """
+    minari = _minari()
+    from minari.storage.datasets_root_dir import get_dataset_path
+
+    if not trajectories:
+        raise ValueError("to_minari: no trajectories to write.")
+    if Path(get_dataset_path(dataset_id)).exists():
+        raise FileExistsError(f"A Minari dataset {dataset_id!r} exists already; it is never overwritten. Pick a new id.")
+    buffer = []
+    for traj in trajectories:
+        T = len(traj.acts)
+        rews = np.asarray(traj.rews) if isinstance(traj, types.TrajectoryWithRew) else np.zeros(T)
+        last = np.zeros(T, dtype=bool)
+        last[-1] = True
+        buffer.append(
+            dict(
+                observations=_obs_to_buffer(traj.obs),
+                actions=np.asarray(traj.acts),
+                rewards=rews,
+                terminations=last & bool(traj.terminal),
+                truncations=last & (not traj.terminal),
+            )
+        )
+    with warnings.catch_warnings():  # minari asks for optional metadata (permalink, e-mail...) in five warnings
+        warnings.filterwarnings("ignore", message=".* is set to None", category=UserWarning)
+        return minari.create_dataset_from_buffers(
+            dataset_id, buffer, env=env_id, algorithm_name=algorithm_name or "sb3_rmbil", author=author
+        )
+
+
+def from_minari(dataset: str | Any) -> list[types.TrajectoryWithRew]:
+    """The episodes of a local Minari dataset as imitation trajectories (what ``RMBIL(...)`` takes).
+
+    Example:
+        >>> model = RMBIL(demos.from_minari("hopper-sb3rmbil-stochastic-v0")).learn()
+
+    Args:
+        dataset: A ``minari.MinariDataset``, or the id of a local dataset (loaded with ``minari.load_dataset``; no
+            download is attempted).
+
+    Returns:
+        One ``TrajectoryWithRew`` per episode, in the dataset's order; ``DictObs`` observations for dict spaces.
+    """
+    minari = _minari()
+    data = minari.load_dataset(dataset) if isinstance(dataset, str) else dataset
+    return [
+        types.TrajectoryWithRew(
+            obs=_obs_from_episode(ep.observations),
+            acts=np.asarray(ep.actions),
+            infos=None,
+            terminal=bool(np.asarray(ep.terminations)[-1]),
+            rews=np.asarray(ep.rewards),
+        )
+        for ep in data.iterate_episodes()
+    ]
