@@ -6,6 +6,7 @@ Examples::
     python -m benchmarks.run --env Hopper-v4 --experiment robustness --seeds 3 --name my_hopper   # reuses the 50-demo fits
     python -m benchmarks.run --env Hopper-v4 --experiment dynamics --seeds 3 --name my_hopper
     python -m benchmarks.run --quick --out-root /tmp/bench        # every method and experiment, tiny budgets (CI)
+    python -m benchmarks.run --env Hopper-v4 --seeds 3 --name my_hopper --executor ray --workers 8   # cells as Ray tasks
 
 Results go to ``<out-root>/<name>/`` (default ``benchmarks/results/``). Re-running with the same ``--name`` resumes:
 finished cells are skipped and never rewritten, and a run refuses settings other than those it started with. The
@@ -64,7 +65,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="GAIL checkpoints (steps, comma-separated) that the robustness experiment evaluates (default: all)",
     )
     p.add_argument("--demo-kind", default="stochastic", choices=["stochastic", "deterministic"])
-    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: one core)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads per cell (default 1: one core)")
+    p.add_argument("--executor", default="serial", choices=["serial", "ray"], help="run the cells here or as Ray tasks")
+    p.add_argument("--address", default=None, help="with --executor ray: an existing cluster (default: a local one)")
+    p.add_argument("--workers", type=int, default=None, help="with --executor ray: CPUs of the local cluster (all)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
 
@@ -104,6 +108,10 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, Path]]:
         method_settings=preset.method_settings(args.gail_steps, args.gail_checkpoint_every, robust_budgets),
         demo_kind=args.demo_kind,
         progress=not args.no_progress,
+        executor=args.executor,
+        ray_address=args.address,
+        workers=args.workers,
+        threads=max(1, args.threads),
         **harness,
     )
     print(f"run folder: {config.run_dir}")

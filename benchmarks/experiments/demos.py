@@ -8,10 +8,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import tqdm
 
 from benchmarks.harness.cells import ensure_fit, evaluate_variants, fit_summary
 from benchmarks.harness.config import HarnessConfig
+from benchmarks.harness.executors import Job, run_waves
 from benchmarks.harness.storage import env_tag, read_json, replace_file, write_cell
 from benchmarks.reporting import plotting
 from benchmarks.reporting.tables import aggregate, demos_markdown, to_csv
@@ -24,40 +24,48 @@ def demos_cell_path(config: HarnessConfig, env_id: str, method: str, n_demos: in
     return config.run_dir / "demos" / "cells" / env_tag(env_id) / method / f"n{n_demos}_s{seed}.json"
 
 
+def demos_cell(config: HarnessConfig, env_id: str, method: str, n: int, seed: int) -> None:
+    """Fits (or loads) one cell's learner, evaluates every variant and writes the cell (a no-op if it exists)."""
+    path = demos_cell_path(config, env_id, method, n, seed)
+    if path.exists():
+        return
+    learner, info = ensure_fit(config, env_id, method, n, seed)
+    start = time.perf_counter()
+    eval_seed = DEMOS_EVAL_SEED + 1000 * seed
+    variants = evaluate_variants(learner, "demos", env_id, config.eval_episodes, eval_seed, config)
+    write_cell(
+        path,
+        dict(
+            experiment="demos",
+            env_id=env_id,
+            method=method,
+            n_demos=n,
+            seed=seed,
+            eval_seed=eval_seed,
+            termination="honoured",
+            eval_seconds=time.perf_counter() - start,
+            fit=fit_summary(info),
+            variants=variants,
+        ),
+    )
+
+
 def run_demos(
     config: HarnessConfig, envs: Sequence[str], methods: Sequence[str], n_demos_list: Sequence[int], seeds: Sequence[int]
 ) -> dict[str, Path]:
     """The demonstrations sweep (Fig. 3): fits and evaluates every missing cell, then rebuilds the summaries.
 
+    Cells of methods that start from a companion fit (MBIL from RMBIL) run in a second wave, after the companions.
+
     Returns:
         Paths of the summary files.
     """
     cells = [(e, m, n, s) for e in envs for n in n_demos_list for m in methods for s in seeds]
-    bar = tqdm.tqdm(cells, desc="demos sweep", unit="cell", disable=not config.progress)
-    for env_id, method, n, seed in bar:
-        path = demos_cell_path(config, env_id, method, n, seed)
-        if path.exists():
-            continue
-        bar.set_postfix_str(f"{env_id} {method} n={n} seed={seed}")
-        learner, info = ensure_fit(config, env_id, method, n, seed)
-        start = time.perf_counter()
-        eval_seed = DEMOS_EVAL_SEED + 1000 * seed
-        variants = evaluate_variants(learner, "demos", env_id, config.eval_episodes, eval_seed, config)
-        write_cell(
-            path,
-            dict(
-                experiment="demos",
-                env_id=env_id,
-                method=method,
-                n_demos=n,
-                seed=seed,
-                eval_seed=eval_seed,
-                termination="honoured",
-                eval_seconds=time.perf_counter() - start,
-                fit=fit_summary(info),
-                variants=variants,
-            ),
-        )
+    missing = [c for c in cells if not demos_cell_path(config, *c).exists()]
+    waves: list[list[Job]] = [[], []]
+    for cell in missing:
+        waves[config.learner(cell[1]).companion() is not None].append((demos_cell, (config, *cell)))
+    run_waves(config, waves, "demos sweep")
     return summarize_demos(config)
 
 

@@ -11,7 +11,6 @@ from typing import Any
 
 import numpy as np
 import torch as th
-import tqdm
 from imitation.data import types
 from imitation.util import logger as imit_logger
 from torch import nn
@@ -19,6 +18,7 @@ from torch import nn
 from benchmarks import methods as M
 from benchmarks.harness.cells import demo_indices, load_demos, n_shipped
 from benchmarks.harness.config import HarnessConfig
+from benchmarks.harness.executors import run_waves
 from benchmarks.harness.storage import env_tag, read_json, replace_file, write_cell, write_once
 from benchmarks.reporting import plotting
 from benchmarks.reporting.tables import dynamics_markdown, to_csv
@@ -113,6 +113,29 @@ def dynamics_horizon(env_id: str, config: HarnessConfig) -> int:
     return DYNAMICS_STEPS.get(env_id.split("-")[0], DEFAULT_DYNAMICS_STEPS)
 
 
+def dynamics_cell(config: HarnessConfig, env_id: str, n: int, seed: int) -> None:
+    """Fits both models of one cell, predicts the held-out demonstrations open loop, writes the cell (and its .npz)."""
+    path = dynamics_cell_path(config, env_id, n, seed)
+    if path.exists():
+        return
+    total = n_shipped(env_id, config.demo_kind)
+    pool = total - config.dyn_heldout
+    if pool < 1:
+        raise ValueError(f"dynamics: {total} shipped demonstrations cannot hold out {config.dyn_heldout}.")
+    train_idx = demo_indices(n, seed, pool)
+    held_idx = list(range(pool, total))
+    train = load_demos(env_id, train_idx, config.demo_kind, config.max_demo_steps)
+    held = demos.load(env_id, None, kind=config.demo_kind)
+    held = [held[i] for i in held_idx]
+    result, arrays = _dynamics_cell(env_id, train, held, seed, config.learner("rmbil").settings, config)
+    result.update(env_id=env_id, n_demos=n, seed=seed, train_indices=train_idx, heldout_indices=held_idx)
+    npz = path.with_suffix(".npz")
+    if npz.exists():  # left by an interrupted cell: the JSON, written last, is what marks a cell finished
+        npz.unlink()
+    write_once(npz, _npz_bytes(arrays))
+    write_cell(path, result)
+
+
 def run_dynamics(
     config: HarnessConfig, envs: Sequence[str], n_demos_list: Sequence[int], seeds: Sequence[int]
 ) -> dict[str, Path]:
@@ -127,30 +150,9 @@ def run_dynamics(
     Returns:
         Paths of the summary files.
     """
-    rmbil_settings = config.learner("rmbil").settings
     cells = [(e, n, s) for e in envs for n in n_demos_list for s in seeds]
-    bar = tqdm.tqdm(cells, desc="dynamics", unit="cell", disable=not config.progress)
-    for env_id, n, seed in bar:
-        path = dynamics_cell_path(config, env_id, n, seed)
-        if path.exists():
-            continue
-        bar.set_postfix_str(f"{env_id} n={n} seed={seed}")
-        total = n_shipped(env_id, config.demo_kind)
-        pool = total - config.dyn_heldout
-        if pool < 1:
-            raise ValueError(f"dynamics: {total} shipped demonstrations cannot hold out {config.dyn_heldout}.")
-        train_idx = demo_indices(n, seed, pool)
-        held_idx = list(range(pool, total))
-        train = load_demos(env_id, train_idx, config.demo_kind, config.max_demo_steps)
-        held = demos.load(env_id, None, kind=config.demo_kind)
-        held = [held[i] for i in held_idx]
-        result, arrays = _dynamics_cell(env_id, train, held, seed, rmbil_settings, config)
-        result.update(env_id=env_id, n_demos=n, seed=seed, train_indices=train_idx, heldout_indices=held_idx)
-        npz = path.with_suffix(".npz")
-        if npz.exists():  # left by an interrupted cell: the JSON, written last, is what marks a cell finished
-            npz.unlink()
-        write_once(npz, _npz_bytes(arrays))
-        write_cell(path, result)
+    missing = [c for c in cells if not dynamics_cell_path(config, *c).exists()]
+    run_waves(config, [[(dynamics_cell, (config, *c)) for c in missing]], "dynamics")
     return summarize_dynamics(config)
 
 

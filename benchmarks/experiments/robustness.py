@@ -15,8 +15,9 @@ import tqdm
 
 from benchmarks import methods as M
 from benchmarks.experiments.demos import _cells
-from benchmarks.harness.cells import ensure_fit, evaluate_variants, fit_summary
+from benchmarks.harness.cells import ensure_fit, evaluate_variants, fit_job, fit_summary
 from benchmarks.harness.config import HarnessConfig
+from benchmarks.harness.executors import Job, run_waves
 from benchmarks.harness.storage import env_tag, replace_file, write_cell
 from benchmarks.reporting import plotting
 from benchmarks.reporting.tables import aggregate, robustness_markdown, to_csv
@@ -37,6 +38,43 @@ def robust_cell_path(config: HarnessConfig, terrain: str, method: str, seed: int
     return config.run_dir / "robustness" / "cells" / env_tag(terrain) / method / name
 
 
+def robustness_cell(config: HarnessConfig, env_id: str, terrain: str, method: str, seed: int | None) -> None:
+    """Evaluates one policy (a fitted learner's variants, or ``_expert`` / ``_random``) on one terrain."""
+    path = robust_cell_path(config, terrain, method, seed)
+    if path.exists():
+        return
+    eval_seed = ROBUST_EVAL_SEED + 1000 * (seed or 0)
+    start = time.perf_counter()
+    kwargs = dict(ignore_termination=True, max_episode_steps=config.robust_steps)
+    if seed is None:
+        policy = _reference_policy(env_id, method, eval_seed)
+        returns, lengths = M.evaluate_returns(
+            policy, terrain, config.robust_episodes, eval_seed, n_envs=config.eval_envs, **kwargs
+        )
+        variants, fit = {method.lstrip("_"): dict(returns=returns, lengths=lengths)}, {}
+    else:
+        learner, info = ensure_fit(config, env_id, method, config.robust_demos, seed)
+        variants = evaluate_variants(learner, "robustness", terrain, config.robust_episodes, eval_seed, config, **kwargs)
+        fit = fit_summary(info)
+    write_cell(
+        path,
+        dict(
+            experiment="robustness",
+            env_id=env_id,
+            terrain=terrain,
+            method=method,
+            n_demos=config.robust_demos if seed is not None else None,
+            seed=seed,
+            eval_seed=eval_seed,
+            termination="ignored (sb3_rmbil.envs.IgnoreTermination: +1 healthy bonus kept)",
+            episode_steps=config.robust_steps,
+            eval_seconds=time.perf_counter() - start,
+            fit=fit,
+            variants=variants,
+        ),
+    )
+
+
 def run_robustness(
     config: HarnessConfig, envs: Sequence[str], methods: Sequence[str], seeds: Sequence[int]
 ) -> dict[str, Path]:
@@ -49,50 +87,23 @@ def run_robustness(
     Returns:
         Paths of the summary files.
     """
-    jobs: list[tuple[str, str, str, int | None]] = []
+    cells: list[tuple[str, str, str, int | None]] = []
     for env_id in envs:
         terrains = terrains_for(env_id)
         if len(terrains) == 1:
             tqdm.tqdm.write(f"robustness: no sb3_rmbil terrains are built on {env_id}; evaluating the flat env only.")
         for terrain in terrains:
-            jobs += [(env_id, terrain, ref, None) for ref in ("_expert", "_random")]
-            jobs += [(env_id, terrain, m, s) for m in methods for s in seeds]
-    bar = tqdm.tqdm(jobs, desc="robustness", unit="cell", disable=not config.progress)
-    for env_id, terrain, method, seed in bar:
-        path = robust_cell_path(config, terrain, method, seed)
-        if path.exists():
-            continue
-        bar.set_postfix_str(f"{terrain} {method} seed={seed}")
-        eval_seed = ROBUST_EVAL_SEED + 1000 * (seed or 0)
-        start = time.perf_counter()
-        kwargs = dict(ignore_termination=True, max_episode_steps=config.robust_steps)
-        if seed is None:
-            policy = _reference_policy(env_id, method, eval_seed)
-            returns, lengths = M.evaluate_returns(
-                policy, terrain, config.robust_episodes, eval_seed, n_envs=config.eval_envs, **kwargs
-            )
-            variants, fit = {method.lstrip("_"): dict(returns=returns, lengths=lengths)}, {}
-        else:
-            learner, info = ensure_fit(config, env_id, method, config.robust_demos, seed)
-            variants = evaluate_variants(learner, "robustness", terrain, config.robust_episodes, eval_seed, config, **kwargs)
-            fit = fit_summary(info)
-        write_cell(
-            path,
-            dict(
-                experiment="robustness",
-                env_id=env_id,
-                terrain=terrain,
-                method=method,
-                n_demos=config.robust_demos if seed is not None else None,
-                seed=seed,
-                eval_seed=eval_seed,
-                termination="ignored (sb3_rmbil.envs.IgnoreTermination: +1 healthy bonus kept)",
-                episode_steps=config.robust_steps,
-                eval_seconds=time.perf_counter() - start,
-                fit=fit,
-                variants=variants,
-            ),
-        )
+            cells += [(env_id, terrain, ref, None) for ref in ("_expert", "_random")]
+            cells += [(env_id, terrain, m, s) for m in methods for s in seeds]
+    missing = [c for c in cells if not robust_cell_path(config, c[1], c[2], c[3]).exists()]
+    # Each fit once, before the terrains that evaluate it (companions first), then every cell.
+    fits = sorted({(c[0], c[2], c[3]) for c in missing if c[3] is not None})
+    waves: list[list[Job]] = [[], [], []]
+    for env_id, method, seed in fits:
+        job = (fit_job, (config, env_id, method, config.robust_demos, seed))
+        waves[config.learner(method).companion() is not None].append(job)
+    waves[2] = [(robustness_cell, (config, *c)) for c in missing]
+    run_waves(config, waves, "robustness")
     return summarize_robustness(config)
 
 

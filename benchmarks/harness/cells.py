@@ -131,6 +131,11 @@ def ensure_fit(config: HarnessConfig, env_id: str, method: str, n_demos: int, se
     return learner, info
 
 
+def fit_job(config: HarnessConfig, env_id: str, method: str, n_demos: int, seed: int) -> None:
+    """:func:`ensure_fit` as a job of an executor: the fit lands in the run folder, nothing is returned."""
+    ensure_fit(config, env_id, method, n_demos, seed)
+
+
 def fit_summary(info: dict[str, Any]) -> dict[str, Any]:
     """The cost figures of a fit that go into every result table."""
     keys = ("fit_seconds", "env_steps", "expert_queries", "checkpoint_eval_env_steps", "predict_us", "n_transitions")

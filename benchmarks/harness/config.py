@@ -20,6 +20,10 @@ class UsageError(ValueError):
     """An experiment, env or number of demonstrations the harness cannot run (raised before any work starts)."""
 
 
+#: Fields of :class:`HarnessConfig` that do not shape results (left out of ``run.json``: a resume may change them).
+_NOT_RESULTS = ("run_dir", "method_settings", "progress", "executor", "ray_address", "workers", "threads")
+
+
 @dataclass
 class HarnessConfig:
     """Everything an experiment needs besides the list of cells.
@@ -38,6 +42,11 @@ class HarnessConfig:
         dyn_mlp_residual: The one-step MLP baseline predicts the increment (True) or the next state (False).
         eval_envs: Sub-envs stepped together in evaluation.
         progress: Show progress bars.
+        executor: How the cells run: ``"serial"`` (this process) or ``"ray"`` (Ray tasks,
+            :mod:`benchmarks.harness.executors`). The results do not depend on it.
+        ray_address: Address of an existing Ray cluster (None: start a local one).
+        workers: CPUs of the local Ray cluster (None: all of the machine's).
+        threads: Torch threads per cell.
     """
 
     run_dir: Path
@@ -53,10 +62,14 @@ class HarnessConfig:
     dyn_mlp_residual: bool = True
     eval_envs: int = 10
     progress: bool = True
+    executor: str = "serial"
+    ray_address: str | None = None
+    workers: int | None = None
+    threads: int = 1
 
     def fingerprint(self) -> dict[str, Any]:
         """The settings that shape cell results (stored in ``run.json``; a resume must match them)."""
-        out = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("run_dir", "method_settings", "progress")}
+        out = {k: v for k, v in dataclasses.asdict(self).items() if k not in _NOT_RESULTS}
         return dict(harness_version=HARNESS_VERSION, **out)
 
     def learner(self, method: str) -> M.Learner:
