@@ -22,15 +22,16 @@ from benchmarks.methods.evaluation import env_spaces
 from benchmarks.methods.policies import load_policy_state, make_policy, save_policy_state
 from sb3_rmbil.registry import Registry
 
-#: Every BC setting with its default (``BCLearner.defaults``); chosen by the protocol of ``docs/benchmarks.md``.
+#: Every BC setting with its default (``BCLearner.defaults``). ``loss``, ``l2_weight`` and ``n_epochs`` were chosen by
+#: the sweep of ``benchmarks/results/bc_tuning`` (tuning seeds and stream of their own; see its README).
 BC_DEFAULTS: dict[str, Any] = dict(
     loss="mse",
-    n_epochs=50,
+    n_epochs=100,
     n_batches=None,
     batch_size=256,
     lr=1e-3,
     ent_weight=1e-3,
-    l2_weight=1e-3,
+    l2_weight=1e-4,
     validation_fraction=0.2,
     log_interval=500,
 )
