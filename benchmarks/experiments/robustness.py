@@ -111,29 +111,38 @@ def _reference_policy(env_id: str, which: str, seed: int) -> Any:
     return experts.load(env_id) if which == "_expert" else M.random_policy(env_id, seed)
 
 
+def _normalize(ret: float, ref: dict[str, float]) -> float:
+    """``ret`` with ``ref``'s expert at 1 and random policy at 0 (nan without both)."""
+    if not {"expert", "random"} <= set(ref):
+        return math.nan
+    return (ret - ref["random"]) / (ref["expert"] - ref["random"])
+
+
 def summarize_robustness(config: HarnessConfig) -> dict[str, Path]:
     """Writes ``robustness/returns.csv``, ``table.md`` and ``plot.png`` from every robustness cell of the run.
 
-    Two normalizations: ``normalized`` uses the shipped ``"ignored"`` reference of the flat env
+    Three normalizations: ``normalized`` uses the shipped ``"ignored"`` reference of the flat env
     (``sb3_rmbil.demos.normalize_return``), ``normalized_measured`` the expert and random policies measured by this
-    run on the flat env under the same protocol as the learners (IgnoreTermination, +1 bonus kept).
+    run on the flat env under the same protocol as the learners (IgnoreTermination, +1 bonus kept), and
+    ``normalized_terrain`` those measured on the same terrain (expert 1 and random 0 on every panel; the plot uses it).
     """
     root = config.run_dir / "robustness"
     cells = _cells(root)
     if not cells:
         return {}
-    measured: dict[str, dict[str, float]] = {}
+    on_terrain: dict[str, dict[str, float]] = {}  # expert and random returns measured on each terrain
     for c in cells:
-        if c["seed"] is None and c["terrain"] == c["env_id"]:
+        if c["seed"] is None:
             name = c["method"].lstrip("_")
-            measured.setdefault(c["env_id"], {})[name] = float(np.mean(c["variants"][name]["returns"]))
+            on_terrain.setdefault(c["terrain"], {})[name] = float(np.mean(c["variants"][name]["returns"]))
+    measured = {c["env_id"]: on_terrain[c["env_id"]] for c in cells if c["env_id"] in on_terrain}
     records = []
     for c in cells:
-        ref = measured.get(c["env_id"], {})
+        ref, local = measured.get(c["env_id"], {}), on_terrain.get(c["terrain"], {})
         for variant, res in c["variants"].items():
             normalized = np.atleast_1d(demos.normalize_return(c["env_id"], res["returns"], "ignored"))
             for i, (ret, length, norm) in enumerate(zip(res["returns"], res["lengths"], normalized, strict=True)):
-                nm = (ret - ref["random"]) / (ref["expert"] - ref["random"]) if {"expert", "random"} <= set(ref) else math.nan
+                nm, nt = _normalize(ret, ref), _normalize(ret, local)
                 records.append(
                     dict(
                         experiment="robustness",
@@ -145,7 +154,13 @@ def summarize_robustness(config: HarnessConfig) -> dict[str, Path]:
                         seed=c["seed"] if c["seed"] is not None else "",
                         episode=i,
                         eval_seed=c["eval_seed"],
-                        **{"return": ret, "length": length, "normalized": float(norm), "normalized_measured": nm},
+                        **{
+                            "return": ret,
+                            "length": length,
+                            "normalized": float(norm),
+                            "normalized_measured": nm,
+                            "normalized_terrain": nt,
+                        },
                     )
                 )
     for c in cells:

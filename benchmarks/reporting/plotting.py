@@ -15,6 +15,28 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 _REFERENCE_VARIANTS = ("expert", "random")
+
+#: One colour per method in every plot; the variants of a method (gains, checkpoints) differ by marker and line.
+METHOD_COLORS: dict[str, str] = {
+    "rmbil": "C0",
+    "mbil": "C1",
+    "bc": "C2",
+    "dart": "C3",
+    "gail": "C4",
+    "expert": "k",
+    "random": "grey",
+}
+_VARIANT_STYLES = (("o", "-"), ("s", "--"), ("^", ":"), ("D", "-."), ("v", "-"), ("P", "--"))
+
+
+def variant_style(variant: str, variants: Sequence[str]) -> dict[str, Any]:
+    """Colour of ``variant``'s method, and a marker and line style that tell its method's variants apart."""
+    method = variant.partition("[")[0]
+    siblings = sorted((v for v in variants if v.partition("[")[0] == method), key=variant_sort_key)
+    marker, line = _VARIANT_STYLES[siblings.index(variant) % len(_VARIANT_STYLES)]
+    return dict(color=METHOD_COLORS.get(method, "C9"), marker=marker, ls=line)
+
+
 _MULTIPLIERS = {"": 1.0, "k": 1e3, "M": 1e6}
 
 
@@ -44,11 +66,17 @@ def plot_demos(rows: Sequence[dict[str, Any]], path: Path) -> None:
     fig, axes = plt.subplots(1, len(envs), figsize=(5.5 * len(envs), 4.2), squeeze=False)
     for ax, env_id in zip(axes[0], envs, strict=True):
         env_rows = [r for r in rows if r["env_id"] == env_id]
-        for variant in sorted({r["variant"] for r in env_rows}, key=variant_sort_key):
+        variants = sorted({r["variant"] for r in env_rows}, key=variant_sort_key)
+        for variant in variants:
             pts = sorted((r for r in env_rows if r["variant"] == variant), key=lambda r: r["n_demos"])
             x = [r["n_demos"] for r in pts]
             ax.errorbar(
-                x, [r["norm_mean"] for r in pts], yerr=[r["norm_std"] for r in pts], marker="o", capsize=3, label=variant
+                x,
+                [r["norm_mean"] for r in pts],
+                yerr=[r["norm_std"] for r in pts],
+                capsize=3,
+                label=variant,
+                **variant_style(variant, variants),
             )
         ns = sorted({r["n_demos"] for r in env_rows})
         ax.set_xscale("log")
@@ -58,13 +86,17 @@ def plot_demos(rows: Sequence[dict[str, Any]], path: Path) -> None:
         ax.axhline(0.0, color="grey", lw=0.8, ls=":")
         ax.set_title(env_id)
         ax.set_xlabel("number of demonstrations")
-        ax.set_ylabel("normalized return (expert 1, random 0)")
+        ax.set_ylabel("normalized return (shipped expert 1, random 0)")
         ax.legend(fontsize=8)
     _save(fig, path)
 
 
 def plot_robustness(rows: Sequence[dict[str, Any]], path: Path) -> None:
-    """Per env and terrain: mean (marker), std (solid bar) and min-max (dashed bar) of the normalized return (Fig. 4)."""
+    """Per env and terrain: mean (marker), std (solid bar) and min-max (dashed bar) of the normalized return (Fig. 4).
+
+    Each panel is normalized with the expert and random returns measured on its own terrain, as the table's
+    ``norm. (terrain ref)`` column (the other columns' flat references put a terrain's random policy above 0).
+    """
     panels = sorted({(r["env_id"], r["terrain"]) for r in rows}, key=lambda p: (p[0], p[1] != p[0], p[1]))
     envs = sorted({p[0] for p in panels})
     n_cols = max(sum(1 for p in panels if p[0] == e) for e in envs)
@@ -77,16 +109,19 @@ def plot_robustness(rows: Sequence[dict[str, Any]], path: Path) -> None:
             ax.set_visible(True)
             pts = [r for r in rows if r["env_id"] == env_id and r["terrain"] == terrain]
             pts.sort(key=lambda r: variant_sort_key(r["variant"]))
+            variants = [r["variant"] for r in pts]
             for k, r in enumerate(pts):
-                color = "grey" if r["variant"] in _REFERENCE_VARIANTS else f"C{k % 10}"
-                ax.vlines(k, r["norm_min"], r["norm_max"], colors=color, linestyles="dashed", lw=1)
-                ax.errorbar(k, r["norm_mean"], yerr=r["norm_std"], fmt="o", color=color, capsize=4, lw=2)
+                style = variant_style(r["variant"], variants)
+                lo, hi = r.get("norm_terrain_min", r["norm_min"]), r.get("norm_terrain_max", r["norm_max"])
+                mean, std = r.get("norm_terrain_mean", r["norm_mean"]), r.get("norm_terrain_std", r["norm_std"])
+                ax.vlines(k, lo, hi, colors=style["color"], linestyles="dashed", lw=1)
+                ax.errorbar(k, mean, yerr=std, fmt=style["marker"], color=style["color"], capsize=4, lw=2)
             ax.set_xticks(range(len(pts)), [r["variant"] for r in pts], rotation=60, ha="right", fontsize=8)
             ax.axhline(1.0, color="k", lw=0.8, ls=":")
             ax.axhline(0.0, color="grey", lw=0.8, ls=":")
             ax.set_title(terrain.replace("sb3_rmbil/", "") + (" (flat)" if terrain == env_id else ""), fontsize=10)
             if j == 0:
-                ax.set_ylabel(f"{env_id}: normalized return\n(shipped 'ignored' reference)")
+                ax.set_ylabel(f"{env_id}: normalized return\n(expert 1, random 0 on each terrain)")
     fig.tight_layout()
     _save(fig, path)
 

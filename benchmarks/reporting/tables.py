@@ -79,6 +79,14 @@ def aggregate(cells: list[dict], records: list[dict], group: tuple[str, ...]) ->
         )
         if "normalized_measured" in recs[0]:
             row["norm_measured_mean"] = float(np.mean([r["normalized_measured"] for r in recs]))
+        if "normalized_terrain" in recs[0]:
+            terrain = np.array([r["normalized_terrain"] for r in recs])
+            row.update(
+                norm_terrain_mean=float(terrain.mean()),
+                norm_terrain_std=float(terrain.std()),
+                norm_terrain_min=float(terrain.min()),
+                norm_terrain_max=float(terrain.max()),
+            )
         costs = fits.get(key, [])
         for k in ("fit_seconds", "env_steps", "expert_queries", "checkpoint_eval_env_steps"):
             values = [f[k] for f in costs if k in f]
@@ -123,7 +131,8 @@ def robustness_markdown(rows: list[dict[str, Any]], measured: dict[str, dict[str
         "robot keeps the +1 healthy bonus, as the paper's v2 envs did). `normalized` uses the shipped `ignored` "
         "reference of the flat env (`sb3_rmbil.demos.normalize_return(..., 'ignored')`, measured with "
         "`terminate_when_unhealthy=False`, i.e. *without* the bonus once fallen); `norm. (measured ref)` uses the expert "
-        f"and random policies measured here on the flat env under the learners' protocol ({refs}). "
+        f"and random policies measured here on the flat env under the learners' protocol ({refs}); "
+        "`norm. (terrain ref)` those measured on the same terrain (the plot's normalization). "
         "`gail` is the best checkpoint, `gail[<budget>]` the checkpoint at that many training steps. "
         "Costs are those of the fits (means over seeds).\n\n"
     )
@@ -136,6 +145,7 @@ def robustness_markdown(rows: list[dict[str, Any]], measured: dict[str, dict[str
         ("min", lambda r: f"{r['norm_min']:.3f}"),
         ("max", lambda r: f"{r['norm_max']:.3f}"),
         ("norm. (measured ref)", lambda r: f"{r.get('norm_measured_mean', math.nan):.3f}"),
+        ("norm. (terrain ref)", lambda r: f"{r.get('norm_terrain_mean', math.nan):.3f}"),
         *_RETURN_AND_COST_COLUMNS,
     ]
     rows = sorted(
