@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
@@ -41,3 +42,30 @@ def test_rmbil_trains_from_a_minari_dataset() -> None:
     epochs = dict(dynamics_epochs=1, controller_epochs=1, robust_epochs=1, generator_epochs=1)
     model = RMBIL(demos.from_minari("hopper-train-v0"), preset="tiny", **epochs).learn(progress_bar=False)
     assert model.policy.predict(np.zeros(11, np.float32), deterministic=True)[0].shape == (3,)
+
+
+class _DictPoint(gym.Env):
+    """A goal-conditioned point with gymnasium-robotics' observation keys (no MuJoCo needed)."""
+
+    observation_space = gym.spaces.Dict(
+        {k: gym.spaces.Box(-10, 10, (2,), np.float64) for k in ("observation", "achieved_goal", "desired_goal")}
+    )
+    action_space = gym.spaces.Box(-1, 1, (2,), np.float32)
+
+
+def test_dict_observations_round_trip() -> None:
+    from imitation.data import types
+
+    gym.register("sb3_rmbil_test/DictPoint-v0", entry_point=_DictPoint, max_episode_steps=5)
+    rng = np.random.default_rng(0)
+    obs = types.DictObs({k: rng.normal(size=(6, 2)) for k in ("observation", "achieved_goal", "desired_goal")})
+    traj = types.TrajectoryWithRew(
+        obs=obs, acts=rng.uniform(-1, 1, (5, 2)).astype(np.float32), infos=None, terminal=False, rews=rng.normal(size=5)
+    )
+    demos.to_minari([traj], "sb3_rmbil_test/DictPoint-v0", "dictpoint-roundtrip-v0")
+    (back,) = demos.from_minari("dictpoint-roundtrip-v0")
+    assert isinstance(back.obs, types.DictObs) and back.terminal is False
+    for key in ("observation", "achieved_goal", "desired_goal"):
+        np.testing.assert_array_equal(back.obs.get(key), obs.get(key))
+    np.testing.assert_array_equal(back.acts, traj.acts)
+    np.testing.assert_array_equal(back.rews, traj.rews)
