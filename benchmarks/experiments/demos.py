@@ -104,4 +104,18 @@ def summarize_demos(config: HarnessConfig) -> dict[str, Path]:
     rows = aggregate(cells, records, group=("env_id", "variant", "n_demos"))
     replace_file(paths["table"], demos_markdown(rows))
     plotting.plot_demos(rows, paths["plot"])
+    gail = _gail_infos(config)
+    if gail:
+        paths["gail_curve"] = root / "gail_curve.png"
+        plotting.plot_gail_curves(gail, demos.normalize_return, paths["gail_curve"])
     return paths
+
+
+def _gail_infos(config: HarnessConfig) -> list[dict[str, Any]]:
+    """GAIL fit infos of the run: its finished fits, or the copies committed under ``fit_info/`` (fits are not)."""
+    found = {}
+    for pattern in ("fit_info/*/gail/*.json", "fits/*/gail/*/fit.json"):
+        for path in sorted(config.run_dir.glob(pattern)):
+            info = read_json(path)
+            found[(info["env_id"], info["n_demos"], info["seed"])] = info
+    return list(found.values())

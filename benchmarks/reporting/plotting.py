@@ -186,3 +186,32 @@ def plot_dimensions(arrays: dict[str, np.ndarray], cell: dict[str, Any], path: P
     fig.suptitle(f"{cell['env_id']}: held-out demo {cell['heldout_indices'][0]}, open loop, seed {cell['seed']}")
     fig.tight_layout(rect=(0, 0, 1, 0.97))  # keeps each title clear of the tick labels above it, below the suptitle
     _save(fig, path)
+
+
+def plot_gail_curves(infos: Sequence[dict[str, Any]], normalize: Any, path: Path) -> None:
+    """GAIL's return against environment steps: one line per fit, from its checkpoint evaluations.
+
+    Args:
+        infos: GAIL fit infos (``checkpoints`` with ``steps`` and ``eval_returns``).
+        normalize: ``normalize(env_id, returns)`` -> normalized returns (the tables' reference).
+        path: The PNG to write.
+    """
+    envs = sorted({i["env_id"] for i in infos})
+    fig, axes = plt.subplots(1, len(envs), figsize=(5.5 * len(envs), 4.2), squeeze=False)
+    for ax, env_id in zip(axes[0], envs, strict=True):
+        runs = sorted((i for i in infos if i["env_id"] == env_id), key=lambda i: (i["n_demos"], i["seed"]))
+        counts = sorted({i["n_demos"] for i in runs})
+        for info in runs:
+            steps = [c["steps"] for c in info["checkpoints"]]
+            values = [float(np.mean(normalize(env_id, np.array(c["eval_returns"])))) for c in info["checkpoints"]]
+            k = counts.index(info["n_demos"])
+            first = info["seed"] == min(i["seed"] for i in runs if i["n_demos"] == info["n_demos"])
+            label = f"{info['n_demos']} demos" if first else None
+            ax.plot(steps, values, color=f"C{k}", marker=".", lw=1, label=label)
+        ax.axhline(1.0, color="k", lw=0.8, ls=":")
+        ax.axhline(0.0, color="grey", lw=0.8, ls=":")
+        ax.set_title(f"GAIL on {env_id} (one line per seed)")
+        ax.set_xlabel("environment steps of training")
+        ax.set_ylabel("normalized return (shipped expert 1, random 0)\non the checkpoint-selection episodes")
+        ax.legend(fontsize=8)
+    _save(fig, path)
