@@ -1,6 +1,6 @@
 """Diagnostics of a fit: does the model know what an action does, and does the controller act like the expert?
 
-Three measurements, all on held-out demonstrations (none needs training interaction):
+Four measurements, all on held-out demonstrations (none needs training interaction):
 
 * :func:`implied_action_error`: the controller's action on the expert's own states, tracking the expert's next state,
   against the expert's action (normalized MSE). Proposition 3.1 says it should be small when the model is right.
@@ -11,7 +11,11 @@ Three measurements, all on held-out demonstrations (none needs training interact
   evaluation-time check; it is the measurement behind ``NOTES.md``'s finding that expert-only deterministic data
   leaves the action's effect unidentified (R^2 0.31 against 0.88 on stochastic demonstrations).
 
-:func:`diagnose` runs all of them and records them under ``rmbil/diagnostics/...``. This module reads a fitted model;
+* :func:`model_rollout`: the inference policy rolled out inside the learned Neural ODE from held-out starts, and how
+  far it leaves the demonstrations (an offline check of a whole fit; how well it predicts the true return is not
+  measured yet).
+
+:func:`diagnose` runs the first three and records them under ``rmbil/diagnostics/...``. This module reads a fitted model;
 the trainer does not import it.
 """
 
@@ -165,3 +169,61 @@ def diagnose(
             out[f"input_sensitivity_{key}"] = value
     model.log_metrics({f"rmbil/diagnostics/{key}": value for key, value in out.items()})
     return out
+
+
+@torch.no_grad()
+def model_rollout(
+    model: RMBIL,
+    trajectories: Sequence[types.Trajectory],
+    steps: int = 200,
+    support: Sequence[types.Trajectory] | None = None,
+    max_starts: int = 64,
+) -> dict[str, float]:
+    """Rolls the inference policy out inside the learned Neural ODE and measures how far it leaves the demonstrations.
+
+    From the first state of each trajectory, the policy acts as it would on the robot (decoder reference, controller
+    at the policy's gain, actions clipped to the action space) and the Neural ODE integrates one sample period per
+    step. No environment is touched: this is an offline check of a whole fit. It reports, in normalized state units,
+    the distance from each predicted state to the nearest demonstrated state (``support``: by default the
+    trajectories themselves), and the error against the trajectory's own states in the first steps.
+
+    Args:
+        model: A fitted RMBIL.
+        trajectories: Held-out demonstrations whose first states start the rollouts.
+        steps: Steps per rollout.
+        support: Demonstrations whose states count as "on the data" (e.g. the training ones).
+        max_starts: At most this many rollouts.
+
+    Returns:
+        ``{"support_distance_mean", "support_distance_final", "steps_on_support", "time_indexed_mse_10"}``:
+        mean and last-step nearest-demonstration distance, the mean number of steps before the distance first exceeds
+        1 (one standard deviation of the data), and the state MSE against the trajectory over the first 10 steps.
+    """
+    norm = model.obs_normalizer
+    states = [norm(torch.as_tensor(np.asarray(t.obs, np.float32), device=model.device)) for t in trajectories]
+    cloud = torch.cat(
+        [norm(torch.as_tensor(np.asarray(t.obs, np.float32), device=model.device)) for t in (support or trajectories)]
+    )
+    x = torch.stack([s[0] for s in states[:max_starts]])
+    low = model.act_normalizer(torch.as_tensor(model.action_space.low, device=model.device))
+    high = model.act_normalizer(torch.as_tensor(model.action_space.high, device=model.device))
+    gain = torch.as_tensor(np.asarray(model.policy.gain, np.float32), device=model.device)
+    path = []
+    for _ in range(steps):
+        u = model.controller.track(x, model.generator.reference(x, deterministic=True), gain)
+        if torch.all(torch.isfinite(low)) and torch.all(torch.isfinite(high)):
+            u = torch.maximum(torch.minimum(u, high), low)
+        x = model.dynamics.step(x, u, model.sample_period)
+        path.append(x)
+    rollout = torch.stack(path, dim=1)  # (starts, steps, state_dim)
+    distance = torch.cdist(rollout.reshape(-1, rollout.shape[-1]), cloud).min(dim=1).values.reshape(rollout.shape[:2])
+    off = distance > 1.0
+    first_off = torch.where(off.any(dim=1), off.float().argmax(dim=1), torch.full_like(off[:, 0], steps, dtype=torch.long))
+    k = min(10, steps, *(len(s) - 1 for s in states[: len(rollout)]))
+    truth = torch.stack([s[1 : k + 1] for s in states[: len(rollout)]])
+    return {
+        "support_distance_mean": distance.mean().item(),
+        "support_distance_final": distance[:, -1].mean().item(),
+        "steps_on_support": first_off.float().mean().item(),
+        "time_indexed_mse_10": torch.mean((rollout[:, :k] - truth) ** 2).item(),
+    }

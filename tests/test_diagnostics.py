@@ -5,6 +5,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 from imitation.data import types
 
 from sb3_rmbil import RMBIL, diagnostics
@@ -61,3 +62,15 @@ def test_input_sensitivity_runs_and_rewards_a_learned_model() -> None:
     assert set(trained) == {"r2", "cosine", "true_effect_rms", "one_step_rms"}
     assert trained["true_effect_rms"] > 0
     assert trained["r2"] > untrained["r2"] and trained["cosine"] > untrained["cosine"]
+
+
+def test_model_rollout_separates_a_fitted_controller_from_a_random_one(affine_mbil) -> None:
+    held_out = input_affine.demonstrations(n_episodes=4, seed=43)
+    good = diagnostics.model_rollout(affine_mbil, held_out, steps=60, support=held_out)
+    broken = affine_mbil.with_settings()
+    for p in broken.controller.parameters():
+        torch.nn.init.normal_(p, std=1.0)
+    bad = diagnostics.model_rollout(broken, held_out, steps=60, support=held_out)
+    assert good["support_distance_mean"] < 0.5 * bad["support_distance_mean"], (good, bad)
+    assert good["steps_on_support"] > bad["steps_on_support"]
+    assert good["time_indexed_mse_10"] < bad["time_indexed_mse_10"]
