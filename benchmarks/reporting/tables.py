@@ -103,8 +103,9 @@ def demos_markdown(rows: list[dict[str, Any]]) -> str:
         "# Demonstrations sweep (paper Fig. 3)\n\n"
         "Normalized return `(R - R_random) / (R_expert - R_random)` with the shipped references (termination honoured), "
         "deterministic policies. `mean +/- std` pools every evaluation episode of every training seed; `seed std` is the "
-        "std of the per-seed means (`-` with one seed). `gail` is the best of its checkpoints (selected on separate "
-        "evaluation episodes of the training env, whose steps are the `ckpt eval` column). RMBIL variants are one fit "
+        "std of the per-seed means (`-` with one seed). `gail` is the best of its checkpoints (selected with returns on "
+        "separate evaluation episodes of the training env, whose steps are the `ckpt eval` column), `gail[<budget>]` its "
+        "last checkpoint. RMBIL variants are one fit "
         "evaluated at several `K_n`. Costs are means over seeds; `predict` is the median latency of one `predict` on one "
         "observation.\n\n"
     )
