@@ -7,6 +7,11 @@ tuning stream (:data:`benchmarks.seeds.TUNE_EVAL_SEED`; tuning seeds start at
 table can say which criterion picks which setting, and how many environment returns the tuning saw.
 
 Run ``python -m benchmarks.ablations.bc_tuning --env Hopper-v4 --demos 50 --seeds 1``; finished cells are skipped.
+
+With ``--members M`` it instead measures ensembles of the default BC (``n_members``): each tuning seed trains ``M``
+single policies with the seeds an ensemble's members get (``benchmarks.methods.bc.MEMBER_SEED_STRIDE``), evaluates each
+alone, and then the ensembles of its first ``K`` members for every ``K`` in ``--ensembles``, all on the tuning stream.
+Members are saved (``members/``), so larger ensembles reuse them.
 """
 
 from __future__ import annotations
@@ -22,8 +27,9 @@ import torch
 
 from benchmarks.harness.cells import demo_indices, load_demos, n_shipped
 from benchmarks.harness.storage import env_tag, write_json_once
-from benchmarks.methods.bc import BC_DEFAULTS, train_bc
+from benchmarks.methods.bc import BC_DEFAULTS, MEMBER_SEED_STRIDE, train_bc
 from benchmarks.methods.evaluation import env_spaces, evaluate_returns
+from benchmarks.methods.policies import EnsemblePolicy, load_policy_state, make_policy, save_policy_state
 from benchmarks.seeds import TUNE_EVAL_SEED, TUNING_SEEDS_FROM, eval_seed
 from sb3_rmbil import demos
 
@@ -58,6 +64,73 @@ def run_cell(env_id: str, loss: str, l2: float, n_demos: int, seed: int, epochs:
     )
 
 
+def run_member(env_id: str, n_demos: int, seed: int, member: int, epochs: int, episodes: int, path: Path) -> dict:
+    """Fits member ``member`` of tuning seed ``seed``'s ensemble alone (default BC), saves it next to ``path``, and
+    evaluates it; returns its record."""
+    obs_space, act_space, _ = env_spaces(env_id)
+    indices = demo_indices(n_demos, seed, n_shipped(env_id))
+    settings = dict(BC_DEFAULTS, n_epochs=epochs, n_members=1)
+    start = time.perf_counter()
+    fit = train_bc(
+        load_demos(env_id, indices), obs_space, act_space, seed + member * MEMBER_SEED_STRIDE, settings, progress_bar=False
+    )
+    seconds = time.perf_counter() - start
+    save_policy_state(fit.policy, path.with_suffix(".pt"))
+    returns, lengths = evaluate_returns(fit.policy, env_id, episodes, eval_seed(TUNE_EVAL_SEED, seed))
+    return dict(
+        env_id=env_id,
+        n_demos=n_demos,
+        seed=seed,
+        member=member,
+        settings=settings,
+        demo_indices=indices,
+        fit_seconds=seconds,
+        selected_epoch=fit.selected_epoch,
+        validation_mse=fit.validation_mse,
+        returns=returns,
+        lengths=lengths,
+        normalized=float(np.mean(demos.normalize_return(env_id, np.array(returns)))),
+    )
+
+
+def run_ensemble(env_id: str, member_paths: list[Path], episodes: int, seed: int) -> dict:
+    """Evaluates the mean-action ensemble of the saved members ``member_paths`` on tuning seed ``seed``'s stream."""
+    obs_space, act_space, _ = env_spaces(env_id)
+    policy = EnsemblePolicy(
+        [load_policy_state(make_policy(obs_space, act_space, "demo"), p.with_suffix(".pt")) for p in member_paths]
+    )
+    policy.set_training_mode(False)
+    returns, lengths = evaluate_returns(policy, env_id, episodes, eval_seed(TUNE_EVAL_SEED, seed))
+    return dict(
+        n_members=len(member_paths),
+        seed=seed,
+        returns=returns,
+        lengths=lengths,
+        normalized=float(np.mean(demos.normalize_return(env_id, np.array(returns)))),
+    )
+
+
+def members_table(members: list[dict], ensembles: list[dict]) -> str:
+    """Markdown: per (env, demos, tuning seed), each member alone and each ensemble size."""
+    lines = [
+        "| env | demos | tuning seed | members alone | "
+        + " | ".join(f"ensemble of {k}" for k in sorted({e["n_members"] for e in ensembles}))
+        + " |"
+    ]
+    sizes = sorted({e["n_members"] for e in ensembles})
+    lines.append("|---|---|---|---|" + "---|" * len(sizes))
+    key = lambda c: (c["env_id"], c["n_demos"], c["seed"])  # noqa: E731
+    for k, group in itertools.groupby(sorted(members, key=key), key=key):
+        alone = " / ".join(f"{c['normalized']:.2f}" for c in sorted(group, key=lambda c: c["member"]))
+        by_size = {e["n_members"]: e["normalized"] for e in ensembles if (e["env_id"], e["n_demos"], e["seed"]) == k}
+        lines.append(
+            f"| {k[0]} | {k[1]} | {k[2]} | {alone} | "
+            + " | ".join(f"{by_size[n]:.3f}" if n in by_size else "" for n in sizes)
+            + " |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 def table(cells: list[dict]) -> str:
     """Markdown: per setting, held-out action MSE (the selection criterion) and the tuning return."""
     lines = [
@@ -84,8 +157,13 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=100)
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--run", type=Path, default=Path("benchmarks/results/bc_tuning"))
+    parser.add_argument("--members", type=int, default=0, help="measure ensembles of this many default-BC members")
+    parser.add_argument("--ensembles", default="3,5", help="ensemble sizes evaluated with --members")
     parser.add_argument("--table", action="store_true", help="only print the table of the finished cells")
     args = parser.parse_args()
+    if args.members:
+        run_members_sweep(args)
+        return
     cells_dir = args.run / "cells"
     if not args.table:
         torch.set_num_threads(1)
@@ -104,6 +182,32 @@ def main() -> None:
                         )
     cells = [json.loads(p.read_text()) for p in sorted(cells_dir.glob("**/*.json"))]
     print(table(cells), end="")
+
+
+def run_members_sweep(args: argparse.Namespace) -> None:
+    """The ``--members`` mode of :func:`main`."""
+    members_dir, ensembles_dir = args.run / "members" / env_tag(args.env), args.run / "ensembles" / env_tag(args.env)
+    sizes = [int(v) for v in args.ensembles.split(",")]
+    if max(sizes) > args.members:
+        raise SystemExit(f"--ensembles {args.ensembles} needs at least {max(sizes)} --members")
+    if not args.table:
+        torch.set_num_threads(1)
+        for n in [int(v) for v in args.demos.split(",")]:
+            for seed in range(TUNING_SEEDS_FROM, TUNING_SEEDS_FROM + args.seeds):
+                paths = [members_dir / f"n{n}_s{seed}_e{args.epochs}_m{m}.json" for m in range(args.members)]
+                for m, path in enumerate(paths):
+                    if not path.exists():
+                        write_json_once(path, run_member(args.env, n, seed, m, args.epochs, args.episodes, path))
+                        print(f"{path.name}: normalized {json.loads(path.read_text())['normalized']:.3f}", flush=True)
+                for k in sizes:
+                    path = ensembles_dir / f"n{n}_s{seed}_e{args.epochs}_k{k}.json"
+                    if not path.exists():
+                        record = dict(env_id=args.env, n_demos=n, epochs=args.epochs)
+                        record.update(run_ensemble(args.env, paths[:k], args.episodes, seed))
+                        write_json_once(path, record)
+                        print(f"{path.name}: normalized {record['normalized']:.3f}", flush=True)
+    load = lambda d: [json.loads(p.read_text()) for p in sorted(d.glob("*.json"))]  # noqa: E731
+    print(members_table(load(members_dir), load(ensembles_dir)), end="")
 
 
 if __name__ == "__main__":

@@ -19,13 +19,14 @@ from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 
 from benchmarks.methods.base import Learner
 from benchmarks.methods.evaluation import env_spaces
-from benchmarks.methods.policies import load_policy_state, make_policy, save_policy_state
+from benchmarks.methods.policies import EnsemblePolicy, load_policy_state, make_ensemble, make_policy, save_policy_state
 from sb3_rmbil.registry import Registry
 
 #: Every BC setting with its default (``BCLearner.defaults``). ``loss``, ``l2_weight`` and ``n_epochs`` were chosen by
 #: the sweep of ``benchmarks/results/bc_tuning`` (tuning seeds and stream of their own; see its README).
 BC_DEFAULTS: dict[str, Any] = dict(
     loss="mse",
+    n_members=1,
     n_epochs=100,
     n_batches=None,
     batch_size=256,
@@ -102,7 +103,7 @@ def split_heldout(demos: Sequence[types.Trajectory], fraction: float) -> tuple[l
 def action_mse(policy: BasePolicy, obs: np.ndarray, acts: np.ndarray) -> float:
     """Mean squared error of ``policy``'s deterministic actions on ``obs`` against ``acts`` (raw units, unclipped)."""
     with th.no_grad():
-        mean = policy.get_distribution(th.as_tensor(obs)).mode().numpy()
+        mean = policy._predict(th.as_tensor(obs), deterministic=True).numpy()
     return float(np.mean((mean - np.asarray(acts)) ** 2))
 
 
@@ -111,18 +112,28 @@ class BCFit:
     """A fitted BC policy and how it was selected.
 
     Attributes:
-        policy: The policy (evaluation mode).
-        gradient_steps: Batches trained.
-        selected_epoch: The epoch whose weights were kept (lowest held-out action MSE), or None without selection.
-        validation_mse: Held-out action MSE of the kept weights (None without a validation split).
-        validation_curve: Held-out action MSE after each epoch.
+        policy: The policy (evaluation mode): an ``ActorCriticPolicy``, or an :class:`EnsemblePolicy` of
+            ``n_members`` of them.
+        gradient_steps: Batches trained (all members).
+        selected_epoch: The epoch whose weights were kept (lowest held-out action MSE), or None without selection;
+            with several members, member 0's (``members`` has every member's).
+        validation_mse: Held-out action MSE of the kept weights, of the ensemble's mean action with several members
+            (None without a validation split).
+        validation_curve: Held-out action MSE after each epoch (member 0).
+        members: Per member: ``seed``, ``selected_epoch``, ``validation_mse`` and ``validation_curve``.
     """
 
-    policy: ActorCriticPolicy
+    policy: BasePolicy
     gradient_steps: int
     selected_epoch: int | None = None
     validation_mse: float | None = None
     validation_curve: list[float] = dataclasses.field(default_factory=list)
+    members: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+
+
+#: Seed offset between ensemble members: member ``m`` of a fit with seed ``s`` trains with ``s + m * MEMBER_SEED_STRIDE``
+#: (member 0 is the single-policy fit of the same seed).
+MEMBER_SEED_STRIDE = 104_729
 
 
 def train_bc(
@@ -134,30 +145,83 @@ def train_bc(
     logger: imit_logger.HierarchicalLogger | None = None,
     progress_bar: bool = True,
 ) -> BCFit:
-    """Fits a fresh 4 x 320 ELU policy with ``imitation``'s ``bc.BC`` (observations normalized with demo statistics).
+    """Fits ``n_members`` fresh 4 x 320 ELU policies with ``imitation``'s ``bc.BC`` (observations normalized with
+    demo statistics); with more than one, the policy is their :class:`EnsemblePolicy` (mean action).
 
     With ``validation_fraction > 0`` that share of the demonstrations (whole trajectories when there are two or more)
-    is held out, and the weights of the epoch with the lowest held-out action MSE are kept: model selection without
-    any environment return. The statistics of the input normalization are those of the training part.
+    is held out, and each member keeps the weights of its epoch with the lowest held-out action MSE: model selection
+    without any environment return. The statistics of the input normalization are those of the training part. Every
+    member trains on the same data; only its initialisation and batch order (its seed) differ.
 
     Args:
         demos: Trajectories to clone.
         observation_space: Env observation space.
         action_space: Env action space.
-        seed: Seed of the initialisation and of the batch sampling.
-        settings: See :data:`BC_DEFAULTS`: ``loss`` (:data:`LOSSES`), ``n_epochs`` passes over the training part
-            (or ``n_batches`` batches when set), ``batch_size``, ``lr``, ``l2_weight`` (L2 on the weights, both
-            losses), ``ent_weight`` (``"nll"`` only), ``validation_fraction``, ``log_interval``.
+        seed: Seed of the initialisation and of the batch sampling (member ``m``: ``seed + m * MEMBER_SEED_STRIDE``).
+        settings: See :data:`BC_DEFAULTS`: ``loss`` (:data:`LOSSES`), ``n_members``, ``n_epochs`` passes over the
+            training part (or ``n_batches`` batches when set), ``batch_size``, ``lr``, ``l2_weight`` (L2 on the weights,
+            both losses), ``ent_weight`` (``"nll"`` only), ``validation_fraction``, ``log_interval``.
         logger: imitation logger (quiet when None).
         progress_bar: Show BC's progress bar.
 
     Returns:
         A :class:`BCFit`.
+
+    Raises:
+        ValueError: For ``n_members < 1``.
     """
-    th.manual_seed(seed)
+    n_members = int(settings.get("n_members", 1))
+    if n_members < 1:
+        raise ValueError(f"n_members must be at least 1, got {n_members}")
     fraction = float(settings["validation_fraction"])
     train, val_obs, val_acts = split_heldout(demos, fraction) if fraction > 0 else (list(demos), None, None)
     transitions = rollout.flatten_trajectories(train)
+    fits = [
+        _train_member(
+            transitions,
+            val_obs,
+            val_acts,
+            observation_space,
+            action_space,
+            seed + m * MEMBER_SEED_STRIDE,
+            settings,
+            logger,
+            progress_bar,
+        )
+        for m in range(n_members)
+    ]
+    first = fits[0]
+    members = [
+        dict(
+            seed=seed + m * MEMBER_SEED_STRIDE,
+            selected_epoch=f.selected_epoch,
+            validation_mse=f.validation_mse,
+            validation_curve=f.validation_curve,
+        )
+        for m, f in enumerate(fits)
+    ]
+    if n_members == 1:
+        first.members = members
+        return first
+    policy = EnsemblePolicy([f.policy for f in fits])
+    policy.set_training_mode(False)
+    mse = action_mse(policy, val_obs, val_acts) if val_obs is not None else None
+    return BCFit(policy, sum(f.gradient_steps for f in fits), first.selected_epoch, mse, first.validation_curve, members)
+
+
+def _train_member(
+    transitions: types.Transitions,
+    val_obs: np.ndarray | None,
+    val_acts: np.ndarray | None,
+    observation_space: gym.Space,
+    action_space: gym.Space,
+    seed: int,
+    settings: dict[str, Any],
+    logger: imit_logger.HierarchicalLogger | None,
+    progress_bar: bool,
+) -> BCFit:
+    """One policy of :func:`train_bc`: ``bc.BC`` on ``transitions``, the epoch kept by held-out action MSE."""
+    th.manual_seed(seed)
     policy = make_policy(observation_space, action_space, "demo")
     policy.features_extractor.set_statistics(transitions.obs)
     trainer = bc.BC(
@@ -201,10 +265,10 @@ def train_bc(
 
 
 class BCLearner(Learner):
-    """Behavioural cloning with ``imitation``'s ``bc.BC`` (log-likelihood + entropy loss); evaluated deterministic.
+    """Behavioural cloning with ``imitation``'s ``bc.BC``; evaluated deterministic (an ensemble's mean action).
 
-    Settings: see :data:`BC_DEFAULTS` and :func:`train_bc` (loss, training length in passes over the data, Adam's
-    weight decay, and the held-out split whose action error selects the epoch).
+    Settings: see :data:`BC_DEFAULTS` and :func:`train_bc` (loss, ensemble size, training length in passes over the
+    data, L2 weight decay, and the held-out split whose action error selects the epoch).
     """
 
     name = "bc"
@@ -214,12 +278,15 @@ class BCLearner(Learner):
         obs_space, act_space, _ = env_spaces(env_id)
         fit = train_bc(demos, obs_space, act_space, seed, self.settings, logger, progress_bar)
         self._policy = fit.policy
-        return dict(
+        info = dict(
             gradient_steps=fit.gradient_steps,
             selected_epoch=fit.selected_epoch,
             validation_mse=fit.validation_mse,
             validation_curve=fit.validation_curve,
         )
+        if len(fit.members) > 1:
+            info["members"] = fit.members
+        return info
 
     def save(self, directory: str | Path) -> None:
         """Writes ``policy.pt`` (the state dict)."""
@@ -227,4 +294,9 @@ class BCLearner(Learner):
 
     def _load(self, directory: Path, env_id: str) -> None:
         obs_space, act_space, _ = env_spaces(env_id)
-        self._policy = load_policy_state(make_policy(obs_space, act_space, "demo"), directory / "policy.pt")
+        path = directory / "policy.pt"
+        # The file says what it holds (fits written before ``n_members`` existed have no such setting).
+        keys = th.load(path, map_location="cpu", weights_only=True).keys()
+        n_members = len({k.split(".")[1] for k in keys if k.startswith("members.")})
+        fresh = make_ensemble(obs_space, act_space, n_members) if n_members else make_policy(obs_space, act_space, "demo")
+        self._policy = load_policy_state(fresh, path)

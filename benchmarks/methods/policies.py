@@ -97,6 +97,37 @@ def make_policy(
     )
 
 
+class EnsemblePolicy(BasePolicy):
+    """The mean deterministic action of several policies of the same spaces (an ensemble of BC fits).
+
+    Args:
+        members: The policies; their ``_predict(obs, deterministic=True)`` actions are averaged.
+
+    Raises:
+        ValueError: For no members.
+    """
+
+    def __init__(self, members: Sequence[BasePolicy]) -> None:
+        if not members:
+            raise ValueError("an ensemble needs at least one member policy.")
+        super().__init__(members[0].observation_space, members[0].action_space)
+        self.members = nn.ModuleList(members)
+
+    def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:
+        return th.stack([m._predict(observation, deterministic=True) for m in self.members]).mean(dim=0)
+
+    def mean_action(self, observation: th.Tensor) -> th.Tensor:
+        """The ensemble's action for a batch of (unnormalized) observations, before clipping."""
+        return self._predict(observation)
+
+
+def make_ensemble(
+    observation_space: gym.Space, action_space: gym.Space, n_members: int, normalizer: str = "demo"
+) -> EnsemblePolicy:
+    """An :class:`EnsemblePolicy` of ``n_members`` fresh :func:`make_policy` policies (to load a saved state into)."""
+    return EnsemblePolicy([make_policy(observation_space, action_space, normalizer) for _ in range(n_members)])
+
+
 def save_policy_state(policy: nn.Module, path: str | Path) -> None:
     """Writes ``policy``'s state dict (tensors only, loadable with ``weights_only=True``)."""
     th.save({k: v.detach().clone().cpu() for k, v in policy.state_dict().items()}, path)
