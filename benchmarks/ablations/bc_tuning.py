@@ -75,6 +75,7 @@ def run_member(env_id: str, n_demos: int, seed: int, member: int, epochs: int, e
         load_demos(env_id, indices), obs_space, act_space, seed + member * MEMBER_SEED_STRIDE, settings, progress_bar=False
     )
     seconds = time.perf_counter() - start
+    path.parent.mkdir(parents=True, exist_ok=True)
     save_policy_state(fit.policy, path.with_suffix(".pt"))
     returns, lengths = evaluate_returns(fit.policy, env_id, episodes, eval_seed(TUNE_EVAL_SEED, seed))
     return dict(
