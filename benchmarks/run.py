@@ -7,6 +7,7 @@ Examples::
     python -m benchmarks.run --env Hopper-v4 --experiment dynamics --seeds 3 --name my_hopper
     python -m benchmarks.run --quick --out-root /tmp/bench        # every method and experiment, tiny budgets (CI)
     python -m benchmarks.run --env Hopper-v4 --seeds 3 --name my_hopper --executor ray --workers 8   # cells as Ray tasks
+    python -m benchmarks.run --methods bc,rmbil --set bc.n_members=5 --set rmbil.solver=euler --name my_variant
 
 Results go to ``<out-root>/<name>/`` (default ``benchmarks/results/``). Re-running with the same ``--name`` resumes:
 finished cells are skipped and never rewritten, and a run refuses settings other than those it started with. The
@@ -37,6 +38,45 @@ def _ints(text: str) -> list[int]:
         return [int(v) for v in text.split(",") if v.strip()]
     except ValueError:
         raise ValueError(f"expected comma-separated integers, got {text!r}") from None
+
+
+def apply_overrides(method_settings: dict[str, dict], items: list[str]) -> dict[str, dict]:
+    """``method_settings`` with ``--set METHOD.KEY=VALUE`` items applied (``VALUE`` read as JSON, else a string).
+
+    For ``rmbil`` and ``mbil`` the key is a field of ``sb3_rmbil.presets.RMBILConfig``; for the other methods, a
+    setting of the learner (``Learner.defaults``).
+
+    Raises:
+        ValueError: For an item that is not ``METHOD.KEY=VALUE``, an unknown method, or an unknown key.
+    """
+    import json
+
+    from benchmarks import methods as M
+    from sb3_rmbil.presets import check_fields
+
+    for item in items:
+        target, sep, text = item.partition("=")
+        method, dot, key = target.partition(".")
+        if not (sep and dot and key):
+            raise ValueError(f"--set expects METHOD.KEY=VALUE (e.g. bc.n_members=5), got {item!r}")
+        M.parse_methods(method)
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        if method in ("rmbil", "mbil"):
+            try:
+                check_fields({key: value})
+            except TypeError as err:
+                raise ValueError(str(err)) from None
+            method_settings[method].setdefault("overrides", {})[key] = value
+        else:
+            if key not in M.get_method(method).defaults:
+                raise ValueError(
+                    f"--set {item}: {method} has no setting {key!r}; valid: {sorted(M.get_method(method).defaults)}"
+                )
+            method_settings[method][key] = value
+    return method_settings
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -70,6 +110,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--address", default=None, help="with --executor ray: an existing cluster (default: a local one)")
     p.add_argument("--workers", type=int, default=None, help="with --executor ray: CPUs of the local cluster (all)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="METHOD.KEY=VALUE",
+        help="override one setting of a method (RMBIL: a field of RMBILConfig); repeatable",
+    )
     return p
 
 
@@ -92,6 +139,9 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, Path]]:
         n_demos = _ints(args.demos) if args.demos else list(preset.demos)
         dyn_demos = _ints(args.dyn_demos) if args.dyn_demos else list(preset.dyn_demos)
         robust_budgets = _ints(args.gail_robust_budgets) if args.gail_robust_budgets else None
+        method_settings = apply_overrides(
+            preset.method_settings(args.gail_steps, args.gail_checkpoint_every, robust_budgets), args.set
+        )
     except ValueError as err:
         parser.error(str(err))
     experiments = (args.experiment or preset.experiments).split(",")
@@ -105,7 +155,7 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, Path]]:
             harness[key] = getattr(args, key)
     config = HarnessConfig(
         run_dir=(args.out_root or DEFAULT_RESULTS) / name,
-        method_settings=preset.method_settings(args.gail_steps, args.gail_checkpoint_every, robust_budgets),
+        method_settings=method_settings,
         demo_kind=args.demo_kind,
         progress=not args.no_progress,
         executor=args.executor,

@@ -99,7 +99,7 @@ def time_phases(preset: str, repeats: int) -> dict[str, dict[str, float]]:
 
         def run() -> None:
             model.dynamics.requires_grad_(False)
-            loss, _ = model._tracking_loss(batch, injection)
+            loss = model._tracking_loss(batch, injection)
             loss.backward()
             model.dynamics.requires_grad_(True)
 

@@ -114,6 +114,35 @@ def validate_demonstrations(
     return trajs, observation_space, action_space
 
 
+def split_heldout(
+    trajs: Sequence[types.Trajectory], fraction: float, horizon: int
+) -> tuple[list[types.Trajectory], list[types.Trajectory]]:
+    """Training and held-out demonstrations, for the held-out losses that stop the training phases.
+
+    With two or more trajectories the last ``max(1, round(fraction * n))`` (at most ``n - 1``) are held out whole;
+    with one, its last ``fraction`` of the steps (both parts keep at least ``horizon + 1`` states). Nothing is held out
+    for ``fraction = 0`` or a single trajectory too short to split.
+
+    Returns:
+        ``(training trajectories, held-out trajectories)``; the second is empty when nothing is held out.
+    """
+    trajs = list(trajs)
+    if fraction <= 0:
+        return trajs, []
+    if len(trajs) >= 2:
+        n_held = min(max(1, round(fraction * len(trajs))), len(trajs) - 1)
+        return trajs[:-n_held], trajs[-n_held:]
+    (traj,) = trajs
+    steps = len(traj.acts)
+    k = int(round(steps * (1 - fraction)))
+    if k < horizon or steps - k < horizon:
+        return trajs, []
+    obs, acts = np.asarray(traj.obs), np.asarray(traj.acts)
+    head = types.Trajectory(obs=obs[: k + 1], acts=acts[:k], infos=None, terminal=False)
+    tail = types.Trajectory(obs=obs[k:], acts=acts[k:], infos=None, terminal=traj.terminal)
+    return [head], [tail]
+
+
 @dataclass
 class WindowDataset:
     """All demonstrations as flat, normalized tensors, with the start index of every window of ``tau`` steps.

@@ -64,6 +64,10 @@ class StateNoiseInjection:
             raise ValueError(f"sigma_x must be >= 0, got {sigma_x}.")
         self.sigma_x, self.mode, self.target, self.generator = sigma_x, mode, target, generator
 
+    def drawn_by(self, generator: torch.Generator) -> StateNoiseInjection:
+        """The same injection with its noise drawn from ``generator`` (held-out losses use fixed draws)."""
+        return StateNoiseInjection(self.sigma_x, self.mode, self.target, generator)
+
     def __call__(self, x: torch.Tensor, step: int) -> torch.Tensor:
         """Returns the perturbed state for step ``step`` of the window."""
         if self.mode == "initial" and step > 0:

@@ -71,6 +71,11 @@ class RMBILConfig:
         windows_per_epoch: If set, an epoch is this many windows drawn with replacement, so its cost does not depend
             on the amount of data; None (the paper) makes an epoch one pass over all windows.
         max_grad_norm: Gradient-norm clipping of every phase, or None for none.
+        validation_fraction: Share of the demonstrations held out (whole trajectories; the tail of a single one) to
+            measure each phase's loss on data it does not train on. 0 (the paper) trains on everything.
+        patience: With held-out data, stop a phase after this many epochs without a held-out improvement, and keep
+            the weights of its best held-out epoch (also at the epoch cap); 0 turns early stopping off.
+        min_improvement: Relative decrease of the held-out loss that counts as an improvement for ``patience``.
     """
 
     dynamics_hidden: tuple[int, ...] = (256, 256)
@@ -110,6 +115,9 @@ class RMBILConfig:
     horizon_curriculum: int = 0
     windows_per_epoch: int | None = None
     max_grad_norm: float | None = 10.0
+    validation_fraction: float = 0.0
+    patience: int = 0
+    min_improvement: float = 1e-3
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):  # types first, so every check below compares numbers
@@ -130,6 +138,8 @@ class RMBILConfig:
                     raise ValueError(f"{name} must be {'>' if strict else '>='} {low}, got {value}.")
         if not 0 < self.lr_decay <= 1:
             raise ValueError(f"lr_decay must be in (0, 1], got {self.lr_decay}.")
+        if not 0 <= self.validation_fraction < 1:
+            raise ValueError(f"validation_fraction must be in [0, 1), got {self.validation_fraction}.")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-serializable view (tuples become lists)."""
@@ -142,7 +152,7 @@ _RANGES: tuple[tuple[tuple[str, ...], float, bool], ...] = (
     (("horizon", "batch_size", "latent_dim", "substeps", "lr_decay_every", "windows_per_epoch"), 1, False),
     (("dynamics_epochs", "controller_epochs", "robust_epochs", "generator_epochs", "horizon_curriculum"), 0, False),
     (("dynamics_tol", "controller_tol", "robust_tol", "generator_tol", "kl_weight"), 0, False),
-    (("action_consistency", "generator_noise", "dynamics_weight_decay"), 0, False),
+    (("action_consistency", "generator_noise", "dynamics_weight_decay", "patience", "min_improvement"), 0, False),
 )
 
 #: What a value of each annotated type must be, for messages, with an example.
@@ -208,6 +218,9 @@ DYNAMICS_FIELDS: tuple[str, ...] = (
     "dynamics_weight_decay",
     "windows_per_epoch",
     "max_grad_norm",
+    "validation_fraction",
+    "patience",
+    "min_improvement",
 )
 
 

@@ -20,7 +20,7 @@ import copy
 import dataclasses
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -32,7 +32,7 @@ from imitation.util import logger as imit_logger
 from stable_baselines3.common.utils import get_device
 
 from sb3_rmbil.controller import NDIController, closed_loop_rollout, implied_action_mse
-from sb3_rmbil.dataset import WindowDataset, check_box, validate_demonstrations
+from sb3_rmbil.dataset import WindowDataset, check_box, split_heldout, validate_demonstrations
 from sb3_rmbil.dynamics import ActuatedNeuralODE
 from sb3_rmbil.generator import CVAEGenerator
 from sb3_rmbil.noise_injection import StateNoiseInjection
@@ -103,6 +103,7 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
         self.action_space = action_space
         self._torch_gen = torch.Generator(device=self.device).manual_seed(int(self.rng.integers(2**31)))
         self._data: WindowDataset | None = None
+        self._val: WindowDataset | None = None  # held-out windows (validation_fraction), None without
         self._fitted_statistics = False
         self._policy: RMBILPolicy | None = None
         self.history: list[PhaseResult] = []
@@ -169,7 +170,12 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
         if not self._fitted_statistics:
             self._fit_statistics(trajs)
         self._trajectories = trajs
-        self._data = WindowDataset.build(trajs, self.config.horizon, self.obs_normalizer, self.act_normalizer, self.device)
+        train, held = split_heldout(trajs, self.config.validation_fraction, self.config.horizon)
+        build = lambda part: WindowDataset.build(  # noqa: E731
+            part, self.config.horizon, self.obs_normalizer, self.act_normalizer, self.device
+        )
+        self._data = build(train)
+        self._val = build(held) if held else None
 
     @torch.no_grad()
     def _fit_statistics(self, trajs: Sequence[types.Trajectory]) -> None:
@@ -214,10 +220,15 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
         self.history.append(result)
         return result
 
-    def _tracking_loss(self, batch: torch.Tensor, noise: StateNoiseInjection | None) -> torch.Tensor:
-        """``L_phi(tau)`` (``L'_phi(tau)`` with noise) plus the optional action-consistency term."""
-        data, cfg = self._require_data(), self.config
-        states, actions = data.windows(batch, self._controller_horizon)
+    def _tracking_loss(
+        self, batch: torch.Tensor, noise: StateNoiseInjection | None, data: WindowDataset | None = None
+    ) -> torch.Tensor:
+        """``L_phi(tau)`` (``L'_phi(tau)`` with noise) plus the optional action-consistency term, on the training
+        windows ``batch`` (or those of ``data``)."""
+        cfg = self.config
+        data = data or self._require_data()
+        horizon = cfg.horizon if data is self._val else self._controller_horizon
+        states, actions = data.windows(batch, horizon)
         pred, _ = closed_loop_rollout(
             self.dynamics,
             self.controller,
@@ -257,6 +268,9 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
             diagnostics=self._controller_diagnostics,
             on_epoch=self._curriculum if noise is None else None,
             may_stop=lambda: self._controller_horizon == self.config.horizon,  # no early stop mid-curriculum
+            validation=self._validation(
+                lambda batch, gen: self._tracking_loss(batch, noise and noise.drawn_by(gen), self._val)
+            ),
         )
 
     def train_dynamics(self, n_epochs: int | None = None, progress_bar: bool = True) -> PhaseResult:
@@ -271,8 +285,8 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
             self.history.append(result)
             return result
 
-        def loss_fn(batch: torch.Tensor) -> torch.Tensor:
-            states, actions = data.windows(batch, cfg.horizon)
+        def loss_fn(batch: torch.Tensor, windows: WindowDataset = data) -> torch.Tensor:
+            states, actions = windows.windows(batch, cfg.horizon)
             pred = self.dynamics.rollout(states[:, 0], actions, self.sample_period)
             return torch.mean((pred[:, 1:] - states[:, 1:]) ** 2)
 
@@ -285,6 +299,7 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
             data.starts,
             loss_fn,
             weight_decay=cfg.dynamics_weight_decay,
+            validation=self._validation(lambda batch, _: loss_fn(batch, self._val)),
         )
         return self._run(phase, progress_bar)
 
@@ -314,6 +329,10 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
         """Trains the CVAE on consecutive state pairs with the loss of Eq. (20)."""
         data, cfg = self._require_data(), self.config
 
+        def reference_error(batch: torch.Tensor, _: torch.Generator) -> torch.Tensor:
+            ref = self.generator.reference(self._val.states[batch], deterministic=True)
+            return torch.mean((ref - self._val.states[batch + 1]) ** 2)
+
         def loss_fn(batch: torch.Tensor) -> torch.Tensor:
             condition = data.states[batch]
             if cfg.generator_noise > 0:
@@ -332,8 +351,30 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
             data.pairs,
             loss_fn,
             diagnostics=self._generator_diagnostics,
+            validation=self._validation(reference_error, pairs=True),
         )
         return self._run(phase, progress_bar)
+
+    #: Held-out windows scored after each epoch (a fixed subset when there are more).
+    VALIDATION_WINDOWS = 4096
+
+    def _validation(self, loss_fn: Callable[[torch.Tensor, torch.Generator], torch.Tensor], pairs: bool = False):
+        """A held-out loss for :class:`~sb3_rmbil.training.Phase`: ``loss_fn(indices, generator)`` on a fixed subset
+        of the held-out windows (transition pairs with ``pairs``), its noise drawn from a generator re-seeded each
+        time, so that epochs are compared on the same draws. None without held-out data."""
+        if self._val is None:
+            return None
+        items = self._val.pairs if pairs else self._val.starts
+        pick = torch.Generator(device=self.device).manual_seed(54321)
+        if len(items) > self.VALIDATION_WINDOWS:
+            items = items[torch.randperm(len(items), generator=pick, device=self.device)[: self.VALIDATION_WINDOWS]]
+
+        @torch.no_grad()
+        def validate() -> float:
+            gen = torch.Generator(device=self.device).manual_seed(98765)
+            return sum(loss_fn(b, gen).item() * len(b) for b in items.split(self.config.batch_size)) / len(items)
+
+        return validate
 
     @torch.no_grad()
     def _diagnostic_batch(self, size: int = 2048) -> torch.Tensor:

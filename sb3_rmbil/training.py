@@ -1,4 +1,5 @@
-"""The training loop shared by RMBIL's phases (Algorithm 1): epochs of batches, schedule, tolerance stop, divergence guard.
+"""The training loop shared by RMBIL's phases (Algorithm 1): epochs of batches, schedule, tolerance stop, early stopping
+on a held-out loss, divergence guard.
 
 Each phase of :class:`~sb3_rmbil.rmbil.RMBIL` (dynamics, controller, robust refinement, generator) is described by a
 :class:`Phase` (what to train, on which windows, with which loss) and run by :class:`PhaseRunner`, which owns what the
@@ -38,11 +39,14 @@ class PhaseResult:
         phase: ``"dynamics"``, ``"controller"``, ``"robust"`` or ``"generator"``.
         epochs: Epochs completed.
         loss: Epoch-mean loss of the last good epoch (``nan`` if none).
-        status: ``"converged"`` (loss below tolerance), ``"max_epochs"``, ``"diverged"``, ``"skipped"`` or
-            ``"reused"`` (the part came trained from another model, see :meth:`sb3_rmbil.RMBIL.from_parts`).
+        status: ``"converged"`` (loss below tolerance), ``"plateau"`` (the held-out loss stopped improving for
+            ``patience`` epochs), ``"max_epochs"``, ``"diverged"``, ``"skipped"`` or ``"reused"`` (the part came
+            trained from another model, see :meth:`sb3_rmbil.RMBIL.from_parts`).
         seconds: Wall-clock time.
         batches: Gradient steps taken.
         metrics: Last logged diagnostics of the phase.
+        best_epoch: With a held-out loss, the epoch (1-based) whose weights were kept; None without.
+        val_loss: The held-out loss of the kept weights (``nan`` without held-out data).
     """
 
     phase: str
@@ -52,6 +56,8 @@ class PhaseResult:
     seconds: float
     batches: int
     metrics: dict[str, float] = dataclasses.field(default_factory=dict)
+    best_epoch: int | None = None
+    val_loss: float = float("nan")
 
 
 @dataclass
@@ -70,6 +76,8 @@ class Phase:
         on_epoch: Called with the epoch number before each epoch (the controller's horizon curriculum).
         may_stop: Whether the tolerance may end the phase now (False mid-curriculum).
         weight_decay: Decoupled weight decay (AdamW) when > 0, else Adam.
+        validation: The phase's loss on held-out data (no gradients), measured after every epoch. With
+            ``patience > 0`` it stops the phase and selects the weights kept; None without held-out data.
     """
 
     name: str
@@ -83,6 +91,7 @@ class Phase:
     on_epoch: Callable[[int], None] | None = None
     may_stop: Callable[[], bool] = lambda: True
     weight_decay: float = 0.0
+    validation: Callable[[], float] | None = None
 
 
 class PhaseRunner:
@@ -108,7 +117,8 @@ class PhaseRunner:
 
         Args:
             phase: What to train.
-            cfg: Batch size, ``windows_per_epoch``, learning-rate decay and gradient clipping come from here.
+            cfg: Batch size, ``windows_per_epoch``, learning-rate decay, gradient clipping and early stopping
+                (``patience``, ``min_improvement``) come from here.
             logger: Per-epoch losses and diagnostics are recorded under ``rmbil/...`` and dumped once per epoch.
             progress_bar: Show one tqdm bar for the phase.
 
@@ -126,6 +136,8 @@ class PhaseRunner:
         scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=cfg.lr_decay_every, gamma=cfg.lr_decay)
         good_state = copy.deepcopy(phase.module.state_dict())
         first_loss, last_loss, status, batches, metrics, epochs_done = None, float("nan"), "max_epochs", 0, {}, 0
+        selecting = phase.validation is not None and cfg.patience > 0
+        best_val, best_epoch, best_state, stale = float("inf"), None, None, 0
         bar = tqdm.trange(phase.n_epochs, desc=f"RMBIL {phase.name}", disable=not progress_bar, leave=False)
         for epoch in bar:
             picks = self._picks(cfg, len(phase.indices), phase.indices.device)
@@ -166,6 +178,14 @@ class PhaseRunner:
             good_state = copy.deepcopy(phase.module.state_dict())
             epochs_done = epoch + 1
             metrics = {f"rmbil/{phase.name}_loss": epoch_loss, f"rmbil/{phase.name}_lr": optimizer.param_groups[0]["lr"]}
+            if phase.validation is not None:
+                val = phase.validation()
+                metrics[f"rmbil/{phase.name}_val_loss"] = val
+                if val < best_val * (1 - cfg.min_improvement) or best_epoch is None:
+                    best_val, best_epoch, stale = val, epoch + 1, 0
+                    best_state = good_state if selecting else None
+                else:
+                    stale += 1
             if phase.diagnostics is not None:
                 metrics.update(phase.diagnostics())
             self._log(logger, metrics, epoch)
@@ -173,9 +193,18 @@ class PhaseRunner:
             if epoch_loss < phase.tol and phase.may_stop():
                 status = "converged"
                 break
+            if selecting and stale >= cfg.patience and phase.may_stop():
+                status = "plateau"
+                break
             scheduler.step()
         bar.close()
-        return PhaseResult(phase.name, epochs_done, last_loss, status, time.perf_counter() - start, batches, metrics)
+        if selecting and best_state is not None and status != "converged":
+            phase.module.load_state_dict(best_state)  # the weights of the best held-out epoch
+        else:
+            best_epoch, best_val = (epochs_done or None, metrics.get(f"rmbil/{phase.name}_val_loss", float("nan")))
+        return PhaseResult(
+            phase.name, epochs_done, last_loss, status, time.perf_counter() - start, batches, metrics, best_epoch, best_val
+        )
 
     def _log(self, logger: imit_logger.HierarchicalLogger, metrics: dict[str, float], epoch: int) -> None:
         for key, value in metrics.items():
