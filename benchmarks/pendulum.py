@@ -4,8 +4,9 @@ The small control task of the speed issue (#14): a state ``(theta, theta_dot)`` 
 ``theta_ddot = (g / l) sin(theta) - b theta_dot + u / (m l^2)``, ``|u| <= 12``, a sample period of 0.05 s (RK4 with 4
 substeps) and 200 steps an episode. The expert is feedback linearization with a PD law (input-affine, smooth); its
 demonstrations are deterministic, or carry Gaussian torque noise (``noise_std``) so that the effect of the action is
-identifiable from them. The reward is ``-(theta^2 + 0.1 theta_dot^2 + 0.001 u^2)``; returns are normalized between a
-random policy's and the expert's over the same start states.
+identifiable from them. The reward is ``-(theta^2 + 0.1 theta_dot^2 + 0.001 u^2)``; returns are normalized between
+the passive pendulum's (no torque: it falls, 0) and the expert's (1) over the same start states. A uniformly random
+torque would be a far lower anchor (doing nothing scores 0.91 against it), so it is not used.
 """
 
 from __future__ import annotations
@@ -113,9 +114,8 @@ def episode_returns(act: Any, episodes: int, seed: int) -> np.ndarray:
 
 
 def normalized_return(policy: BasePolicy, episodes: int, seed: int) -> float:
-    """Mean return of ``policy`` (deterministic) between the random policy's (0) and the expert's (1)."""
-    rng = np.random.default_rng(seed + 1)
+    """Mean return of ``policy`` (deterministic) between the passive pendulum's (0) and the expert's (1)."""
     learner = episode_returns(lambda o: policy.predict(o, deterministic=True)[0], episodes, seed).mean()
     expert = episode_returns(expert_action, episodes, seed).mean()
-    random = episode_returns(lambda o: rng.uniform(-MAX_TORQUE, MAX_TORQUE, (len(o), 1)), episodes, seed).mean()
-    return float((learner - random) / (expert - random))
+    passive = episode_returns(lambda o: np.zeros((len(o), 1)), episodes, seed).mean()
+    return float((learner - passive) / (expert - passive))

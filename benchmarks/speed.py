@@ -1,4 +1,13 @@
-"""Speed of RMBIL's training phases and of ``predict``, against the machine's fp32 matmul peak and imitation's BC.
+"""Speed of RMBIL's training phases and of ``predict``, against the machine's fp32 matmul peak and imitation's BC; and
+whole fits beside the harness BC.
+
+``python -m benchmarks.speed fit`` fits, one after the other in one process (so that the times compare): the
+harness BC (``benchmarks.methods.bc``, its defaults) and RMBIL (``--preset``, the env's spaces and sample period) on
+the first ``--demos`` shipped Hopper-v4 demonstrations with training seed 0, and both on the 2-state pendulum of
+:mod:`benchmarks.pendulum` (30 demonstrations of 200 steps, 6000 transitions). It prints the fit times, their ratio,
+the normalized returns (Hopper: ``--episodes`` episodes on the demos sweep's evaluation stream of seed 0; pendulum:
+100 start states) and the share of the matmul peak of RMBIL's training step; ``--json`` writes them. ``--quick``
+shrinks everything to check the command (tiny preset, 2 demonstrations, 2 BC passes).
 
 Run ``python -m benchmarks.speed`` (add ``--presets default paper`` or ``--threads N``). For each preset it times one
 training iteration (one batch) of every phase at Hopper-sized dimensions (obs 11, act 3), counts the vector-field
@@ -151,7 +160,99 @@ def predict_latency(repeats: int = 2000) -> dict[str, float]:
     return out
 
 
+def fit_times(preset: str, n_demos: int, episodes: int, quick: bool = False) -> dict[str, float]:
+    """Fit times and returns of the harness BC and of RMBIL on Hopper-v4 and on the 2-state pendulum (see above)."""
+    from benchmarks import pendulum
+    from benchmarks.harness.cells import demo_indices, load_demos, n_shipped
+    from benchmarks.methods.bc import BC_DEFAULTS, train_bc
+    from benchmarks.methods.evaluation import evaluate_returns
+    from benchmarks.seeds import DEMOS_EVAL_SEED, eval_seed
+    from sb3_rmbil import demos as shipped
+
+    bc_settings = dict(BC_DEFAULTS, **(dict(n_epochs=2) if quick else {}))
+    rmbil_settings = dict(preset="tiny") if quick else dict(preset=preset)
+    out: dict[str, float] = {}
+    env = gym.make("Hopper-v4")
+    tasks = {
+        "hopper": (
+            load_demos("Hopper-v4", demo_indices(n_demos, 0, n_shipped("Hopper-v4"))),
+            env.observation_space,
+            env.action_space,
+            env.unwrapped.dt,
+        ),
+        "pendulum": (
+            pendulum.make_demos(4 if quick else 30, seed=0, noise_std=2.0),
+            pendulum.TorquePendulumEnv.observation_space,
+            pendulum.TorquePendulumEnv.action_space,
+            pendulum.SAMPLE_PERIOD,
+        ),
+    }
+    for task, (trajs, obs_space, act_space, dt) in tasks.items():
+        start = time.perf_counter()
+        bc_policy = train_bc(trajs, obs_space, act_space, 0, bc_settings, progress_bar=False).policy
+        out[f"{task}_bc_fit_s"] = time.perf_counter() - start
+        start = time.perf_counter()
+        model = RMBIL(
+            trajs,
+            observation_space=obs_space,
+            action_space=act_space,
+            sample_period=dt,
+            rng=np.random.default_rng(0),
+            device="cpu",
+            **rmbil_settings,
+        ).learn(progress_bar=False)
+        out[f"{task}_rmbil_fit_s"] = time.perf_counter() - start
+        out[f"{task}_ratio"] = out[f"{task}_rmbil_fit_s"] / out[f"{task}_bc_fit_s"]
+        out[f"{task}_rmbil_phases"] = {
+            r.phase: dict(epochs=r.epochs, status=r.status, seconds=r.seconds) for r in model.history
+        }
+        for name, policy in (("bc", bc_policy), ("rmbil", model.policy)):
+            if task == "pendulum":
+                out[f"{task}_{name}_normalized"] = pendulum.normalized_return(policy, 100, seed=DEMOS_EVAL_SEED)
+            else:
+                returns, _ = evaluate_returns(policy, "Hopper-v4", episodes, eval_seed(DEMOS_EVAL_SEED, 0))
+                out[f"{task}_{name}_normalized"] = float(np.mean(shipped.normalize_return("Hopper-v4", np.array(returns))))
+    return out
+
+
+def main_fit(argv: list[str]) -> None:
+    """``python -m benchmarks.speed fit``."""
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.speed fit", description="Fits beside the harness BC.")
+    parser.add_argument("--preset", default="default")
+    parser.add_argument("--demos", type=int, default=50)
+    parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--threads", type=int, default=torch.get_num_threads())
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--json", help="also write the results to this file (never overwritten)")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    peak = matmul_peak_gflops()
+    phases = time_phases("tiny" if args.quick else args.preset, 2 if args.quick else 5)
+    trained = {k: v for k, v in phases.items() if k != "generator"}
+    n_demos = 2 if args.quick else args.demos
+    report = fit_times(args.preset, n_demos, 2 if args.quick else args.episodes, args.quick)
+    report.update(
+        threads=args.threads, matmul_peak_gflops=peak, step_share_of_peak={k: v["gflops"] / peak for k, v in trained.items()}
+    )
+    print(f"{args.threads} threads, fp32 matmul peak {peak:.0f} GFLOP/s, preset {args.preset!r}")
+    for task, label in (("hopper", f"Hopper-v4, {n_demos} demos"), ("pendulum", "2-state pendulum")):
+        print(
+            f"{label}: BC fit {report[f'{task}_bc_fit_s']:.0f} s, RMBIL fit {report[f'{task}_rmbil_fit_s']:.0f} s, "
+            f"ratio {report[f'{task}_ratio']:.2f}; normalized return BC {report[f'{task}_bc_normalized']:.3f}, "
+            f"RMBIL {report[f'{task}_rmbil_normalized']:.3f}"
+        )
+    print("training step, share of peak: " + ", ".join(f"{k} {100 * v:.0f}%" for k, v in report["step_share_of_peak"].items()))
+    if args.json:
+        with open(args.json, "x") as f:
+            json.dump(report, f, indent=2)
+
+
 def main() -> None:
+    import sys
+
+    if sys.argv[1:2] == ["fit"]:
+        main_fit(sys.argv[2:])
+        return
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--presets", nargs="+", default=["default", "paper"])
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())

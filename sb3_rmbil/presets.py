@@ -19,6 +19,15 @@ from sb3_rmbil.networks import ACTIVATIONS
 from sb3_rmbil.noise_injection import NOISE_MODES, NOISE_TARGETS
 from sb3_rmbil.registry import Registry
 
+#: Units of the state-error tolerances (``RMBILConfig.tol_unit``).
+TOL_UNITS: Registry[str] = Registry(
+    "tolerance unit",
+    {
+        "absolute": "squared normalized state units (the paper's epsilon)",
+        "step": "a share of the mean squared one-step change of the normalized demonstrated state",
+    },
+)
+
 
 @dataclass(frozen=True)
 class RMBILConfig:
@@ -76,6 +85,9 @@ class RMBILConfig:
         patience: With held-out data, stop a phase after this many epochs without a held-out improvement, and keep
             the weights of its best held-out epoch (also at the epoch cap); 0 turns early stopping off.
         min_improvement: Relative decrease of the held-out loss that counts as an improvement for ``patience``.
+        tol_unit: Unit of ``dynamics_tol``, ``controller_tol`` and ``robust_tol`` (see :data:`TOL_UNITS`):
+            ``"absolute"`` (the paper: squared normalized state) or ``"step"`` (a share of the mean variance of one
+            demonstrated step, so that a tolerance means the same on any system and sample period).
     """
 
     dynamics_hidden: tuple[int, ...] = (256, 256)
@@ -118,6 +130,7 @@ class RMBILConfig:
     validation_fraction: float = 0.0
     patience: int = 0
     min_improvement: float = 1e-3
+    tol_unit: str = "absolute"
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):  # types first, so every check below compares numbers
@@ -127,6 +140,7 @@ class RMBILConfig:
         DYNAMICS_STRUCTURES.check(self.dynamics_structure)
         NOISE_MODES.check(self.noise_mode)
         NOISE_TARGETS.check(self.noise_target)
+        TOL_UNITS.check(self.tol_unit)
         if self.gain <= 0:
             raise ValueError(f"gain (K_n) must be > 0, got {self.gain}; the paper trains with 0.1.")
         if self.sigma_x < 0:
@@ -215,6 +229,7 @@ DYNAMICS_FIELDS: tuple[str, ...] = (
     "lr_decay_every",
     "dynamics_epochs",
     "dynamics_tol",
+    "tol_unit",
     "dynamics_weight_decay",
     "windows_per_epoch",
     "max_grad_norm",

@@ -40,7 +40,7 @@ from sb3_rmbil.normalization import Normalizer
 from sb3_rmbil.policies import RMBILPolicy
 from sb3_rmbil.presets import ARCHITECTURE_FIELDS, DYNAMICS_FIELDS, INTEGRATION_FIELDS, RMBILConfig, check_fields, make_config
 from sb3_rmbil.save_util import box_from_json, box_to_json, load_archive, save_archive
-from sb3_rmbil.training import Phase, PhaseResult, PhaseRunner, frozen
+from sb3_rmbil.training import Phase, PhaseResult, PhaseRunner, frozen, heldout_loss
 
 _FORMAT = "sb3_rmbil.RMBIL"
 #: The trained parts of a model, as saved.
@@ -262,7 +262,7 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
             self.controller,
             self.config.controller_lr,
             n_epochs,
-            tol,
+            tol * self._tol_scale,
             self._require_data().starts,
             lambda batch: self._tracking_loss(batch, noise),
             diagnostics=self._controller_diagnostics,
@@ -295,7 +295,7 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
             self.dynamics,
             cfg.dynamics_lr,
             cfg.dynamics_epochs if n_epochs is None else n_epochs,
-            cfg.dynamics_tol,
+            cfg.dynamics_tol * self._tol_scale,
             data.starts,
             loss_fn,
             weight_decay=cfg.dynamics_weight_decay,
@@ -355,26 +355,19 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
         )
         return self._run(phase, progress_bar)
 
-    #: Held-out windows scored after each epoch (a fixed subset when there are more).
-    VALIDATION_WINDOWS = 4096
+    @property
+    def _tol_scale(self) -> float:
+        """What a state-error tolerance is multiplied by: 1, or with ``tol_unit="step"`` the mean variance of one
+        demonstrated step of the normalized state."""
+        if self.config.tol_unit == "absolute":
+            return 1.0
+        return float(torch.mean(self.controller.step_scale**2))
 
     def _validation(self, loss_fn: Callable[[torch.Tensor, torch.Generator], torch.Tensor], pairs: bool = False):
-        """A held-out loss for :class:`~sb3_rmbil.training.Phase`: ``loss_fn(indices, generator)`` on a fixed subset
-        of the held-out windows (transition pairs with ``pairs``), its noise drawn from a generator re-seeded each
-        time, so that epochs are compared on the same draws. None without held-out data."""
+        """:func:`~sb3_rmbil.training.heldout_loss` on the held-out windows (pairs with ``pairs``); None without."""
         if self._val is None:
             return None
-        items = self._val.pairs if pairs else self._val.starts
-        pick = torch.Generator(device=self.device).manual_seed(54321)
-        if len(items) > self.VALIDATION_WINDOWS:
-            items = items[torch.randperm(len(items), generator=pick, device=self.device)[: self.VALIDATION_WINDOWS]]
-
-        @torch.no_grad()
-        def validate() -> float:
-            gen = torch.Generator(device=self.device).manual_seed(98765)
-            return sum(loss_fn(b, gen).item() * len(b) for b in items.split(self.config.batch_size)) / len(items)
-
-        return validate
+        return heldout_loss(self._val.pairs if pairs else self._val.starts, loss_fn, self.config.batch_size)
 
     @torch.no_grad()
     def _diagnostic_batch(self, size: int = 2048) -> torch.Tensor:

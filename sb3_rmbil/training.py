@@ -214,6 +214,32 @@ class PhaseRunner:
         self.logged_epochs += 1
 
 
+#: Held-out items scored after each epoch (a fixed random subset when there are more).
+VALIDATION_ITEMS = 4096
+
+
+def heldout_loss(
+    items: torch.Tensor, loss_fn: Callable[[torch.Tensor, torch.Generator], torch.Tensor], batch_size: int
+) -> Callable[[], float]:
+    """A :attr:`Phase.validation`: the mean of ``loss_fn(indices, generator)`` over ``items`` (held-out window starts
+    or pairs; at most :data:`VALIDATION_ITEMS` of them, the same ones every time), without gradients.
+
+    The generator is re-seeded at every call, so that a loss with noise (the robust phase) compares epochs on the
+    same draws.
+    """
+    device = items.device
+    if len(items) > VALIDATION_ITEMS:
+        pick = torch.Generator(device=device).manual_seed(54321)
+        items = items[torch.randperm(len(items), generator=pick, device=device)[:VALIDATION_ITEMS]]
+
+    @torch.no_grad()
+    def validate() -> float:
+        gen = torch.Generator(device=device).manual_seed(98765)
+        return sum(loss_fn(b, gen).item() * len(b) for b in items.split(batch_size)) / len(items)
+
+    return validate
+
+
 @contextlib.contextmanager
 def frozen(modules: Sequence[nn.Module]) -> Iterator[None]:
     """Freezes ``modules`` (no gradients to their parameters) and restores each parameter's flag afterwards."""

@@ -102,3 +102,40 @@ def test_windows_never_cross_a_trajectory_boundary() -> None:
     assert len(data.starts) == 3 * (5 - 3 + 1)
     assert torch.all(torch.diff(states[..., 0], dim=1) == 1)  # consecutive steps of one trajectory only
     assert torch.all(data.states[data.pairs + 1, 0] - data.states[data.pairs, 0] == 1)
+
+
+def test_early_stopping_keeps_the_best_held_out_epoch() -> None:
+    layer = torch.nn.Linear(1, 1, bias=False)
+    torch.nn.init.constant_(layer.weight, 1.0)
+    # The training loss pulls the weight to 0, while the held-out loss is best at weight 0.5: it improves, then worsens.
+    val = lambda: float((layer.weight.detach() - 0.5).abs().sum())  # noqa: E731
+    phase = Phase("toy", layer, 0.05, 200, 0.0, torch.arange(64), lambda idx: (layer.weight**2).sum(), validation=val)
+    result = _run(phase, patience=3, min_improvement=0.0)
+    assert result.status == "plateau" and result.epochs == result.best_epoch + 3 and result.epochs < 200
+    assert val() == pytest.approx(result.val_loss) and val() < 0.1  # the weights of the best epoch were restored
+    off = Phase("toy", layer, 0.05, 20, 0.0, torch.arange(64), lambda idx: (layer.weight**2).sum(), validation=val)
+    assert _run(off, patience=0).status == "max_epochs"  # patience 0: the held-out loss is only logged
+
+
+def test_held_out_split_keeps_whole_trajectories() -> None:
+    from sb3_rmbil.dataset import split_heldout
+
+    trajs = [types.Trajectory(np.zeros((21, 2)), np.zeros((20, 1)), None, True) for _ in range(10)]
+    train, held = split_heldout(trajs, 0.2, horizon=4)
+    assert len(train) == 8 and len(held) == 2 and held[0] is trajs[8]
+    (head,), (tail,) = split_heldout(trajs[:1], 0.25, horizon=4)
+    assert len(head.acts) == 15 and len(tail.acts) == 5 and np.array_equal(head.obs[-1], tail.obs[0])
+    assert split_heldout(trajs[:1], 0.1, horizon=4) == (trajs[:1], [])  # a 2-step tail cannot hold a window
+    assert split_heldout(trajs, 0.0, horizon=4) == (trajs, [])
+
+
+def test_rmbil_trains_on_the_split_and_stops_on_held_out_loss() -> None:
+    trajs = input_affine.demonstrations(6, seed=0)
+    model = RMBIL(trajs, rng=np.random.default_rng(0), device="cpu", validation_fraction=0.2, patience=2, **TINY)
+    steps = len(trajs[0].acts)
+    assert model._val is not None and len(model._data.starts) == 5 * (steps - 4 + 1)
+    assert len(model._val.starts) == steps - 4 + 1
+    history = model.train(dynamics_epochs=30, progress_bar=False)
+    dynamics = history[0]
+    assert dynamics.best_epoch is not None and np.isfinite(dynamics.val_loss)
+    assert dynamics.status in ("plateau", "max_epochs", "converged")

@@ -98,3 +98,22 @@ def test_gail_save_load_round_trips(gail_fit, tmp_path: Path) -> None:
         np.testing.assert_array_equal(
             policy.predict(obs, deterministic=True)[0], theirs[name].predict(obs, deterministic=True)[0]
         )
+
+
+def test_bc_ensemble_acts_with_the_mean_of_its_members_and_round_trips(tmp_path: Path) -> None:
+    demos = cells.load_demos("Hopper-v4", [0, 1])
+    learner = M.make_learner("bc", n_epochs=1, n_members=3, log_interval=10_000)
+    info = learner.fit(demos, "Hopper-v4", 0, progress_bar=False)
+    members = learner.policy.members
+    assert len(members) == 3 and len(info["members"]) == 3
+    assert len({m["seed"] for m in info["members"]}) == 3  # the members differ by seed
+    obs = th.as_tensor(np.asarray(demos[0].obs[:7], dtype=np.float32))
+    with th.no_grad():
+        mean = th.stack([m._predict(obs, deterministic=True) for m in members]).mean(0)
+        assert th.allclose(learner.policy._predict(obs), mean)
+        assert not th.allclose(members[0]._predict(obs, deterministic=True), mean)
+    learner.save(tmp_path)
+    again = M.BCLearner.load(tmp_path, "Hopper-v4", info["settings"])
+    np.testing.assert_array_equal(
+        again.policy.predict(obs.numpy(), deterministic=True)[0], learner.policy.predict(obs.numpy(), deterministic=True)[0]
+    )

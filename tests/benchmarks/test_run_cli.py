@@ -17,6 +17,9 @@ from benchmarks import run
         (["--experiment", "fig5"], "Unknown experiment 'fig5'"),
         (["--env", "NoSuchEnv-v0"], "No shipped demonstrations"),
         (["--demos", "51", "--methods", "bc"], "must be in [1, 50]"),
+        (["--set", "bc.n_memberz=5"], "bc has no setting 'n_memberz'"),
+        (["--set", "rmbil.solverr=euler"], "Unknown RMBIL hyperparameter"),
+        (["--set", "bc"], "METHOD.KEY=VALUE"),
     ],
 )
 def test_usage_errors_exit_2(args, message, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -25,3 +28,8 @@ def test_usage_errors_exit_2(args, message, tmp_path: Path, capsys: pytest.Captu
     assert exit_info.value.code == 2
     assert message in capsys.readouterr().err
     assert not any((tmp_path / "r").glob("**/*.json"))  # nothing was started
+
+
+def test_set_overrides_a_learner_setting_and_an_rmbil_field() -> None:
+    settings = run.apply_overrides({"bc": {}, "rmbil": {"overrides": {}}}, ["bc.n_members=3", "rmbil.solver=euler"])
+    assert settings["bc"]["n_members"] == 3 and settings["rmbil"]["overrides"]["solver"] == "euler"
