@@ -119,28 +119,24 @@ def split_heldout(
 ) -> tuple[list[types.Trajectory], list[types.Trajectory]]:
     """Training and held-out demonstrations, for the held-out losses that stop the training phases.
 
-    With two or more trajectories the last ``max(1, round(fraction * n))`` (at most ``n - 1``) are held out whole;
-    with one, its last ``fraction`` of the steps (both parts keep at least ``horizon + 1`` states). Nothing is held out
-    for ``fraction = 0`` or a single trajectory too short to split.
+    The last ``fraction`` of the steps of every trajectory is held out (its tail, as a trajectory of its own), so
+    that every demonstration, and the states it starts from, stays in training whatever their number. A trajectory
+    whose head or tail would be shorter than ``horizon`` steps stays whole in training.
 
     Returns:
         ``(training trajectories, held-out trajectories)``; the second is empty when nothing is held out.
     """
-    trajs = list(trajs)
-    if fraction <= 0:
-        return trajs, []
-    if len(trajs) >= 2:
-        n_held = min(max(1, round(fraction * len(trajs))), len(trajs) - 1)
-        return trajs[:-n_held], trajs[-n_held:]
-    (traj,) = trajs
-    steps = len(traj.acts)
-    k = int(round(steps * (1 - fraction)))
-    if k < horizon or steps - k < horizon:
-        return trajs, []
-    obs, acts = np.asarray(traj.obs), np.asarray(traj.acts)
-    head = types.Trajectory(obs=obs[: k + 1], acts=acts[:k], infos=None, terminal=False)
-    tail = types.Trajectory(obs=obs[k:], acts=acts[k:], infos=None, terminal=traj.terminal)
-    return [head], [tail]
+    train, held = [], []
+    for traj in trajs:
+        steps = len(traj.acts)
+        k = int(round(steps * (1 - fraction)))
+        if fraction <= 0 or k < horizon or steps - k < horizon:
+            train.append(traj)
+            continue
+        obs, acts = np.asarray(traj.obs), np.asarray(traj.acts)
+        train.append(types.Trajectory(obs=obs[: k + 1], acts=acts[:k], infos=None, terminal=False))
+        held.append(types.Trajectory(obs=obs[k:], acts=acts[k:], infos=None, terminal=traj.terminal))
+    return train, held
 
 
 @dataclass

@@ -117,15 +117,15 @@ def test_early_stopping_keeps_the_best_held_out_epoch() -> None:
     assert _run(off, patience=0).status == "max_epochs"  # patience 0: the held-out loss is only logged
 
 
-def test_held_out_split_keeps_whole_trajectories() -> None:
+def test_held_out_split_holds_out_the_tail_of_every_trajectory() -> None:
     from sb3_rmbil.dataset import split_heldout
 
-    trajs = [types.Trajectory(np.zeros((21, 2)), np.zeros((20, 1)), None, True) for _ in range(10)]
-    train, held = split_heldout(trajs, 0.2, horizon=4)
-    assert len(train) == 8 and len(held) == 2 and held[0] is trajs[8]
-    (head,), (tail,) = split_heldout(trajs[:1], 0.25, horizon=4)
-    assert len(head.acts) == 15 and len(tail.acts) == 5 and np.array_equal(head.obs[-1], tail.obs[0])
-    assert split_heldout(trajs[:1], 0.1, horizon=4) == (trajs[:1], [])  # a 2-step tail cannot hold a window
+    trajs = [types.Trajectory(np.arange(42.0).reshape(21, 2), np.zeros((20, 1)), None, True) for _ in range(3)]
+    train, held = split_heldout(trajs, 0.25, horizon=4)
+    assert len(train) == len(held) == 3 and [len(t.acts) for t in train] == [15] * 3 and [len(t.acts) for t in held] == [5] * 3
+    assert np.array_equal(train[0].obs[-1], held[0].obs[0]) and held[0].terminal and not train[0].terminal
+    short = types.Trajectory(np.zeros((11, 2)), np.zeros((10, 1)), None, True)
+    assert split_heldout([short], 0.1, horizon=4) == ([short], [])  # a 1-step tail cannot hold a window
     assert split_heldout(trajs, 0.0, horizon=4) == (trajs, [])
 
 
@@ -133,9 +133,23 @@ def test_rmbil_trains_on_the_split_and_stops_on_held_out_loss() -> None:
     trajs = input_affine.demonstrations(6, seed=0)
     model = RMBIL(trajs, rng=np.random.default_rng(0), device="cpu", validation_fraction=0.2, patience=2, **TINY)
     steps = len(trajs[0].acts)
-    assert model._val is not None and len(model._data.starts) == 5 * (steps - 4 + 1)
-    assert len(model._val.starts) == steps - 4 + 1
+    assert model._val is not None and len(model._data.starts) == 6 * (int(0.8 * steps) - 4 + 1)
+    assert len(model._val.starts) == 6 * (steps - int(0.8 * steps) - 4 + 1)
     history = model.train(dynamics_epochs=30, progress_bar=False)
     dynamics = history[0]
     assert dynamics.best_epoch is not None and np.isfinite(dynamics.val_loss)
     assert dynamics.status in ("plateau", "max_epochs", "converged")
+
+
+def test_step_tolerance_is_a_share_of_one_demonstrated_step(monkeypatch: pytest.MonkeyPatch) -> None:
+    trajs = input_affine.demonstrations(3, seed=0)
+    seen: list[Phase] = []
+    for unit in ("absolute", "step"):
+        model = RMBIL(trajs, rng=np.random.default_rng(0), device="cpu", tol_unit=unit, dynamics_tol=0.01, **TINY)
+        monkeypatch.setattr(model, "_run", lambda phase, progress_bar: seen.append(phase))
+        model.train_dynamics()
+    step_var = float(torch.mean(model.controller.step_scale**2))
+    assert 0 < step_var < 1  # normalized states move by much less than their spread in one step
+    assert seen[0].tol == pytest.approx(0.01) and seen[1].tol == pytest.approx(0.01 * step_var)
+    with pytest.raises(ValueError, match="Unknown tolerance unit"):
+        make_config("tiny", tol_unit="relative")
