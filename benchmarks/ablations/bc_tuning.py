@@ -112,20 +112,22 @@ def run_ensemble(env_id: str, member_paths: list[Path], episodes: int, seed: int
 
 
 def members_table(members: list[dict], ensembles: list[dict]) -> str:
-    """Markdown: per (env, demos, tuning seed), each member alone and each ensemble size."""
+    """Markdown: per (env, demos, passes, tuning seed), each member alone and each ensemble size."""
     lines = [
-        "| env | demos | tuning seed | members alone | "
+        "| env | demos | passes | tuning seed | members alone | "
         + " | ".join(f"ensemble of {k}" for k in sorted({e["n_members"] for e in ensembles}))
         + " |"
     ]
     sizes = sorted({e["n_members"] for e in ensembles})
-    lines.append("|---|---|---|---|" + "---|" * len(sizes))
-    key = lambda c: (c["env_id"], c["n_demos"], c["seed"])  # noqa: E731
+    lines.append("|---|---|---|---|---|" + "---|" * len(sizes))
+    key = lambda c: (c["env_id"], c["n_demos"], c["settings"]["n_epochs"], c["seed"])  # noqa: E731
     for k, group in itertools.groupby(sorted(members, key=key), key=key):
         alone = " / ".join(f"{c['normalized']:.2f}" for c in sorted(group, key=lambda c: c["member"]))
-        by_size = {e["n_members"]: e["normalized"] for e in ensembles if (e["env_id"], e["n_demos"], e["seed"]) == k}
+        by_size = {
+            e["n_members"]: e["normalized"] for e in ensembles if (e["env_id"], e["n_demos"], e["epochs"], e["seed"]) == k
+        }
         lines.append(
-            f"| {k[0]} | {k[1]} | {k[2]} | {alone} | "
+            f"| {k[0]} | {k[1]} | {k[2]} | {k[3]} | {alone} | "
             + " | ".join(f"{by_size[n]:.3f}" if n in by_size else "" for n in sizes)
             + " |"
         )

@@ -242,7 +242,9 @@ def run_dart(
 class DARTLearner(BCLearner):
     """DART (Laskey et al., 2017) on ``imitation``'s BC: noise-injected expert rollouts labelled with clean actions.
 
-    See :func:`benchmarks.methods.dart.run_dart` for the loop. Settings are BC's (each round's fit) plus:
+    See :func:`benchmarks.methods.dart.run_dart` for the loop. Settings are BC's (each round's fit) plus the ones
+    below. The fits of the rounds only serve to estimate the noise, so they train one policy; the final fit trains
+    BC's ``n_members``.
 
     * ``rounds``: noise-injection rounds (each: fit BC, re-estimate the noise covariance on held-out expert data, roll
       out the noisy expert); ``rounds + 1`` BC fits in all;
@@ -266,8 +268,9 @@ class DARTLearner(BCLearner):
         steps: list[int] = []  # gradient steps of each BC fit
 
         def fit_policy(trajs: Sequence[types.Trajectory], round_index: int) -> BasePolicy:
+            settings = s if round_index == int(s["rounds"]) else dict(s, n_members=1)
             with logger.accumulate_means(f"dart_round_{round_index}"):
-                fit = train_bc(trajs, obs_space, act_space, seed + 7919 * round_index, s, logger, progress_bar)
+                fit = train_bc(trajs, obs_space, act_space, seed + 7919 * round_index, settings, logger, progress_bar)
             steps.append(fit.gradient_steps)
             return fit.policy
 
