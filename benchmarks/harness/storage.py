@@ -101,7 +101,7 @@ def open_run(config: HarnessConfig, methods: Iterable[str]) -> None:
         if companion is not None and companion not in methods:
             methods.append(companion)
     for method in methods:
-        _check_or_write(run / "methods" / f"{method}.json", config.learner(method).settings, f"method {method!r}")
+        _check_or_write(run / "methods" / f"{method}.json", config.learner(method).fingerprint(), f"method {method!r}")
 
 
 def _check_or_write(path: Path, wanted: dict[str, Any], what: str) -> None:

@@ -130,6 +130,10 @@ class Learner(abc.ABC):
     ) -> dict[str, Any]:
         """Trains and sets ``self._policy``; returns the method's entries of the info dict."""
 
+    def fingerprint(self) -> dict[str, Any]:
+        """What a run folder records of this method and a resumed run must match: its settings (JSON-able)."""
+        return self.settings
+
     def companion(self) -> str | None:
         """Name of a method whose fit on the same cell (env, demonstrations, seed) this fit starts from.
 

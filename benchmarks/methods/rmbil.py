@@ -34,6 +34,12 @@ class RMBILLearner(Learner):
     name = "rmbil"
     defaults: ClassVar[dict[str, Any]] = dict(preset="default", overrides={}, eval_gains=[0.1, 1.0, 10.0], device="cpu")
 
+    def fingerprint(self) -> dict[str, Any]:
+        """The settings plus the configuration they resolve to, so that a resumed run notices a preset whose
+        content changed under the same name."""
+        config = make_config(self.settings["preset"], **self._overrides()).to_dict()
+        return dict(self.settings, config=config)
+
     def _overrides(self) -> dict[str, Any]:
         return {k: tuple(v) if isinstance(v, list) else v for k, v in self.settings["overrides"].items()}
 
@@ -121,6 +127,12 @@ class MBILLearner(RMBILLearner):
     def __init__(self, **settings: Any) -> None:
         super().__init__(**settings)
         self._donor: tuple[RMBIL, dict[str, Any], str] | None = None
+
+    def fingerprint(self) -> dict[str, Any]:
+        """The settings plus the configuration they resolve to, so that a resumed run notices a preset whose
+        content changed under the same name."""
+        config = make_config(self.settings["preset"], **self._overrides()).to_dict()
+        return dict(self.settings, config=config)
 
     def _overrides(self) -> dict[str, Any]:
         overrides = {**super()._overrides(), "sigma_x": 0.0}

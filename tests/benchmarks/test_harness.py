@@ -166,6 +166,18 @@ def test_resume_refuses_other_settings(bc_run: hconfig.HarnessConfig) -> None:
         experiments.run_experiments(other, ["demos"], ["Hopper-v4"], ["bc"], [1], [0], [1])
 
 
+def test_resume_notices_a_preset_whose_content_changed(tmp_path: Path) -> None:
+    config = _config(tmp_path / "run", method_settings={"rmbil": dict(preset="tiny")})
+    storage.open_run(config, ["rmbil"])
+    stored = tmp_path / "run" / "methods" / "rmbil.json"
+    record = json.loads(stored.read_text())
+    assert record["preset"] == "tiny" and record["config"]["dynamics_hidden"] == [64, 64]
+    record["config"]["solver"] = "rk4" if record["config"]["solver"] != "rk4" else "euler"  # "tiny" meant another thing
+    stored.write_text(json.dumps(record))
+    with pytest.raises(hconfig.RunSettingsError, match="config"):
+        storage.open_run(config, ["rmbil"])
+
+
 def test_saved_policy_reloads_identically(tmp_path: Path) -> None:
     config = _config(tmp_path / "run")
     storage.open_run(config, ["bc"])
