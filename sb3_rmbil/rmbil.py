@@ -447,7 +447,8 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
             rmbil = base.with_settings(sigma_x=0.25).learn(dynamics_epochs=0)
 
         What depends on a setting follows it: a new training ``gain`` rescales the controller's input (and becomes
-        the policy's gain), a new ``horizon`` rebuilds the training windows. The copy keeps this model's history.
+        the policy's gain), a new ``horizon`` or ``validation_fraction`` rebuilds the training and held-out windows.
+        The copy keeps this model's history.
 
         Args:
             rng: Random generator of the copy (default: a copy of this model's, so both draw the same batches).
@@ -478,7 +479,8 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
             copy_._torch_gen.manual_seed(int(rng.integers(2**31)))
         if custom_logger is not None:
             copy_._logger = custom_logger
-        if copy_._trajectories and copy_.config.horizon != self.config.horizon:
+        reshaped = any(getattr(config, k) != getattr(self.config, k) for k in ("horizon", "validation_fraction"))
+        if copy_._trajectories and reshaped:
             copy_.set_demonstrations(copy_._trajectories)
         return copy_
 

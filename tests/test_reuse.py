@@ -85,3 +85,10 @@ def test_from_parts_refuses_other_data_or_dynamics_settings(trained) -> None:
     demos = input_affine.demonstrations(n_episodes=2, seed=5)
     with pytest.raises(ValueError, match="dynamics_lr"):
         RMBIL.from_parts(demos, trained, **{**TINY, "dynamics_lr": 0.5})
+
+
+def test_with_settings_rebuilds_the_held_out_split() -> None:
+    model = RMBIL(input_affine.demonstrations(2, seed=0), preset="tiny", device="cpu", rng=np.random.default_rng(0))
+    assert model._val is None
+    split = model.with_settings(validation_fraction=0.2)
+    assert split._val is not None and len(split._data.starts) < len(model._data.starts)
