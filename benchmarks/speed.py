@@ -1,8 +1,9 @@
 """Speed of RMBIL's training phases and of ``predict``, against the machine's fp32 matmul peak and imitation's BC; and
 whole fits beside the harness BC.
 
-``python -m benchmarks.speed fit`` fits, one after the other in one process (so that the times compare): the
-harness BC (``benchmarks.methods.bc``, its defaults) and RMBIL (``--preset``, the env's spaces and sample period) on
+``python -m benchmarks.speed fit`` fits, one after the other in one process (so that the times compare): one policy
+of the harness BC (``benchmarks.methods.bc`` with its defaults; its ensemble of ``n_members`` policies costs that
+many times more) and RMBIL (``--preset``, the env's spaces and sample period) on
 the first ``--demos`` shipped Hopper-v4 demonstrations with training seed 0, and both on the 2-state pendulum of
 :mod:`benchmarks.pendulum` (30 demonstrations of 200 steps, 6000 transitions). It prints the fit times, their ratio,
 the normalized returns (Hopper: ``--episodes`` episodes on the demos sweep's evaluation stream of seed 0; pendulum:
@@ -169,7 +170,8 @@ def fit_times(preset: str, n_demos: int, episodes: int, quick: bool = False) -> 
     from benchmarks.seeds import DEMOS_EVAL_SEED, eval_seed
     from sb3_rmbil import demos as shipped
 
-    bc_settings = dict(BC_DEFAULTS, **(dict(n_epochs=2) if quick else {}))
+    # One BC policy: the harness's ensemble trains n_members of them one after the other, so it costs n_members times.
+    bc_settings = dict(BC_DEFAULTS, n_members=1, **(dict(n_epochs=2) if quick else {}))
     rmbil_settings = dict(preset="tiny") if quick else dict(preset=preset)
     out: dict[str, float] = {}
     env = gym.make("Hopper-v4")

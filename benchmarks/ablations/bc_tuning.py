@@ -41,7 +41,7 @@ def run_cell(env_id: str, loss: str, l2: float, n_demos: int, seed: int, epochs:
     """Fits and evaluates one tuning cell; returns its record."""
     obs_space, act_space, _ = env_spaces(env_id)
     indices = demo_indices(n_demos, seed, n_shipped(env_id))
-    settings = dict(BC_DEFAULTS, loss=loss, l2_weight=l2, n_epochs=epochs)
+    settings = dict(BC_DEFAULTS, loss=loss, l2_weight=l2, n_epochs=epochs, n_members=1)
     start = time.perf_counter()
     fit = train_bc(load_demos(env_id, indices), obs_space, act_space, seed, settings, progress_bar=False)
     seconds = time.perf_counter() - start

@@ -83,8 +83,8 @@ HARNESS_PRESETS: Registry[HarnessPreset] = Registry(
         "quick": HarnessPreset(
             rmbil_overrides=dict(dynamics_epochs=1, controller_epochs=1, robust_epochs=1, generator_epochs=1),
             methods={
-                "bc": dict(n_batches=20, log_interval=10),
-                "dart": dict(n_batches=20, log_interval=10, rounds=1, max_episode_steps=100),
+                "bc": dict(n_batches=20, log_interval=10, n_members=2),
+                "dart": dict(n_batches=20, log_interval=10, n_members=2, rounds=1, max_episode_steps=100),
                 "gail": dict(
                     total_timesteps=128,
                     checkpoint_every=64,

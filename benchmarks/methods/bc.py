@@ -22,11 +22,11 @@ from benchmarks.methods.evaluation import env_spaces
 from benchmarks.methods.policies import EnsemblePolicy, load_policy_state, make_ensemble, make_policy, save_policy_state
 from sb3_rmbil.registry import Registry
 
-#: Every BC setting with its default (``BCLearner.defaults``). ``loss``, ``l2_weight`` and ``n_epochs`` were chosen by
-#: the sweep of ``benchmarks/results/bc_tuning`` (tuning seeds and stream of their own; see its README).
+#: Every BC setting with its default (``BCLearner.defaults``). ``loss``, ``l2_weight``, ``n_epochs`` and ``n_members``
+#: were chosen by the sweeps of ``benchmarks/results/bc_tuning`` (tuning seeds and stream of their own; see its README).
 BC_DEFAULTS: dict[str, Any] = dict(
     loss="mse",
-    n_members=1,
+    n_members=5,
     n_epochs=100,
     n_batches=None,
     batch_size=256,
