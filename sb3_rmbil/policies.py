@@ -83,9 +83,19 @@ class RMBILPolicy(BasePolicy):
         x = self.obs_normalizer(observation.float())
         return self.obs_normalizer.inverse(self.generator.reference(x, deterministic))
 
-    def _predict(self, observation: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
-        if not bool(torch.isfinite(observation).all()):
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """SB3's ``predict``; raises ``ValueError`` for an observation with NaN or inf (it would give NaN actions)."""
+        if not np.all(np.isfinite(observation)):
             raise ValueError("The observation holds NaN or inf; RMBIL's policy would return NaN actions.")
+        return super().predict(observation, state, episode_start, deterministic)
+
+    def _predict(self, observation: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
         x = self.obs_normalizer(observation.float())
         x_ref = self.generator.reference(x, deterministic)
         return self.act_normalizer.inverse(self.controller.track(x, x_ref, self._gain))
