@@ -7,7 +7,7 @@ Examples::
     python -m benchmarks.run --env Hopper-v4 --experiment dynamics --seeds 3 --name my_hopper
     python -m benchmarks.run --quick --out-root /tmp/bench        # every method and experiment, tiny budgets (CI)
     python -m benchmarks.run --env Hopper-v4 --seeds 3 --name my_hopper --executor ray --workers 8   # cells as Ray tasks
-    python -m benchmarks.run --methods bc,rmbil --set bc.n_members=5 --set rmbil.solver=euler --name my_variant
+    python -m benchmarks.run --methods bc,rmbil --set bc.n_members=1 --set rmbil.preset=fast --name my_variant
 
 Results go to ``<out-root>/<name>/`` (default ``benchmarks/results/``). Re-running with the same ``--name`` resumes:
 finished cells are skipped and never rewritten, and a run refuses settings other than those it started with. The
@@ -43,8 +43,8 @@ def _ints(text: str) -> list[int]:
 def apply_overrides(method_settings: dict[str, dict], items: list[str]) -> dict[str, dict]:
     """``method_settings`` with ``--set METHOD.KEY=VALUE`` items applied (``VALUE`` read as JSON, else a string).
 
-    For ``rmbil`` and ``mbil`` the key is a field of ``sb3_rmbil.presets.RMBILConfig``; for the other methods, a
-    setting of the learner (``Learner.defaults``).
+    For ``rmbil`` and ``mbil`` the key is ``preset`` (a name of ``sb3_rmbil.presets.PRESETS``) or a field of
+    ``sb3_rmbil.presets.RMBILConfig``; for the other methods, a setting of the learner (``Learner.defaults``).
 
     Raises:
         ValueError: For an item that is not ``METHOD.KEY=VALUE``, an unknown method, or an unknown key.
@@ -52,7 +52,7 @@ def apply_overrides(method_settings: dict[str, dict], items: list[str]) -> dict[
     import json
 
     from benchmarks import methods as M
-    from sb3_rmbil.presets import check_fields
+    from sb3_rmbil.presets import PRESETS, check_fields
 
     for item in items:
         target, sep, text = item.partition("=")
@@ -64,7 +64,10 @@ def apply_overrides(method_settings: dict[str, dict], items: list[str]) -> dict[
             value = json.loads(text)
         except json.JSONDecodeError:
             value = text
-        if method in ("rmbil", "mbil"):
+        if method in ("rmbil", "mbil") and key == "preset":
+            PRESETS.check(value)
+            method_settings[method]["preset"] = value
+        elif method in ("rmbil", "mbil"):
             try:
                 check_fields({key: value})
             except TypeError as err:

@@ -20,6 +20,7 @@ from benchmarks import run
         (["--set", "bc.n_memberz=5"], "bc has no setting 'n_memberz'"),
         (["--set", "rmbil.solverr=euler"], "Unknown RMBIL hyperparameter"),
         (["--set", "bc"], "METHOD.KEY=VALUE"),
+        (["--set", "rmbil.preset=fastt"], "Unknown preset 'fastt'"),
     ],
 )
 def test_usage_errors_exit_2(args, message, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -31,5 +32,8 @@ def test_usage_errors_exit_2(args, message, tmp_path: Path, capsys: pytest.Captu
 
 
 def test_set_overrides_a_learner_setting_and_an_rmbil_field() -> None:
-    settings = run.apply_overrides({"bc": {}, "rmbil": {"overrides": {}}}, ["bc.n_members=3", "rmbil.solver=euler"])
+    settings = run.apply_overrides(
+        {"bc": {}, "rmbil": {"overrides": {}}}, ["bc.n_members=3", "rmbil.solver=euler", "rmbil.preset=fast"]
+    )
     assert settings["bc"]["n_members"] == 3 and settings["rmbil"]["overrides"]["solver"] == "euler"
+    assert settings["rmbil"]["preset"] == "fast"
