@@ -1,7 +1,8 @@
 """Hyperparameters of RMBIL as data: :class:`RMBILConfig` and the named presets of :data:`PRESETS`.
 
 ``"paper"`` is Table 3 of the appendix; ``"default"`` is sized for a 2-core CPU by measurement (see the README for
-how and why it differs); ``"tiny"`` is for tests and smoke runs. Any field can be overridden by keyword in
+how and why it differs); ``"fast"`` is that default at about half the cost, which scored lower on Hopper (see its
+comment); ``"tiny"`` is for tests and smoke runs. Any field can be overridden by keyword in
 :class:`~sb3_rmbil.rmbil.RMBIL`.
 """
 
