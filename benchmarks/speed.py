@@ -29,6 +29,7 @@ import argparse
 import json
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -227,6 +228,8 @@ def main_fit(argv: list[str]) -> None:
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--json", help="also write the results to this file (never overwritten)")
     args = parser.parse_args(argv)
+    if args.json and Path(args.json).exists():
+        parser.error(f"--json {args.json} exists; results are never overwritten: name a new file")
     torch.set_num_threads(args.threads)
     peak = matmul_peak_gflops()
     phases = time_phases("tiny" if args.quick else args.preset, 2 if args.quick else 5)
