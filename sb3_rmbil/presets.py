@@ -240,6 +240,25 @@ DYNAMICS_FIELDS: tuple[str, ...] = (
 )
 
 
+#: The ``"default"`` preset (see :data:`PRESETS`).
+_DEFAULT: dict[str, Any] = dict(
+    dynamics_hidden=(256, 256),
+    solver="rk4",
+    horizon=10,
+    batch_size=512,
+    dynamics_lr=1e-3,
+    windows_per_epoch=20480,
+    dynamics_epochs=60,
+    controller_epochs=25,
+    robust_epochs=15,
+    generator_epochs=40,
+    lr_decay_every=20,
+    action_consistency=1.0,
+    sigma_x=0.01,
+    noise_mode="every_step",
+    gain=0.1,
+)
+
 #: Named presets: each is a set of overrides of :class:`RMBILConfig`'s defaults.
 PRESETS: Registry[dict[str, Any]] = Registry(
     "preset",
@@ -274,43 +293,14 @@ PRESETS: Registry[dict[str, Any]] = Registry(
         ),
         # Sized for 2 CPU cores by measurement on Hopper-v4 (README, "Making RMBIL imitate on Hopper"): a 256-wide RK4
         # model, epochs of a fixed 20480 windows, and the auxiliary action-consistency term (beyond the paper).
-        "default": dict(
-            dynamics_hidden=(256, 256),
-            solver="rk4",
-            horizon=10,
-            batch_size=512,
-            dynamics_lr=1e-3,
-            windows_per_epoch=20480,
-            dynamics_epochs=60,
-            controller_epochs=25,
-            robust_epochs=15,
-            generator_epochs=40,
-            lr_decay_every=20,
-            action_consistency=1.0,
-            sigma_x=0.01,
-            noise_mode="every_step",
-            gain=0.1,
-        ),
+        "default": dict(_DEFAULT),
         # The default made about twice as fast (the speed issue, #14; docs/results.md, "Speed"): Euler at the sample
         # period (the Neural ODE's multi-step error equals RK4's there, at a quarter of the cost), phases that stop at
         # 1 % of a demonstrated step's variance or when the loss on the held-out tenth of every demonstration stops
         # improving. Not the default: on the harness's Hopper seeds it scored lower (benchmarks/results/hopper_fast).
         "fast": dict(
-            dynamics_hidden=(256, 256),
+            _DEFAULT,
             solver="euler",
-            horizon=10,
-            batch_size=512,
-            dynamics_lr=1e-3,
-            windows_per_epoch=20480,
-            dynamics_epochs=60,
-            controller_epochs=25,
-            robust_epochs=15,
-            generator_epochs=40,
-            lr_decay_every=20,
-            action_consistency=1.0,
-            sigma_x=0.01,
-            noise_mode="every_step",
-            gain=0.1,
             validation_fraction=0.1,
             patience=5,
             tol_unit="step",

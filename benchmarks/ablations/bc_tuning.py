@@ -37,19 +37,22 @@ LOSSES = ("mse", "nll")
 L2_WEIGHTS = (0.0, 1e-4, 1e-3, 1e-2)
 
 
-def run_cell(env_id: str, loss: str, l2: float, n_demos: int, seed: int, epochs: int, episodes: int) -> dict:
-    """Fits and evaluates one tuning cell; returns its record."""
+def _fit_and_evaluate(
+    env_id: str, n_demos: int, seed: int, fit_seed: int, settings: dict, episodes: int, save_to: Path | None = None
+) -> dict:
+    """One BC policy (``settings``, one member) on tuning seed ``seed``'s demonstrations, trained with ``fit_seed``
+    and evaluated on that seed's tuning stream; saved to ``save_to`` when given. Returns the common record fields."""
     obs_space, act_space, _ = env_spaces(env_id)
     indices = demo_indices(n_demos, seed, n_shipped(env_id))
-    settings = dict(BC_DEFAULTS, loss=loss, l2_weight=l2, n_epochs=epochs, n_members=1)
     start = time.perf_counter()
-    fit = train_bc(load_demos(env_id, indices), obs_space, act_space, seed, settings, progress_bar=False)
+    fit = train_bc(load_demos(env_id, indices), obs_space, act_space, fit_seed, settings, progress_bar=False)
     seconds = time.perf_counter() - start
+    if save_to is not None:
+        save_to.parent.mkdir(parents=True, exist_ok=True)
+        save_policy_state(fit.policy, save_to)
     returns, lengths = evaluate_returns(fit.policy, env_id, episodes, eval_seed(TUNE_EVAL_SEED, seed))
     return dict(
         env_id=env_id,
-        loss=loss,
-        l2_weight=l2,
         n_demos=n_demos,
         seed=seed,
         settings=settings,
@@ -64,34 +67,19 @@ def run_cell(env_id: str, loss: str, l2: float, n_demos: int, seed: int, epochs:
     )
 
 
+def run_cell(env_id: str, loss: str, l2: float, n_demos: int, seed: int, epochs: int, episodes: int) -> dict:
+    """Fits and evaluates one tuning cell; returns its record."""
+    settings = dict(BC_DEFAULTS, loss=loss, l2_weight=l2, n_epochs=epochs, n_members=1)
+    return dict(loss=loss, l2_weight=l2, **_fit_and_evaluate(env_id, n_demos, seed, seed, settings, episodes))
+
+
 def run_member(env_id: str, n_demos: int, seed: int, member: int, epochs: int, episodes: int, path: Path) -> dict:
     """Fits member ``member`` of tuning seed ``seed``'s ensemble alone (default BC), saves it next to ``path``, and
     evaluates it; returns its record."""
-    obs_space, act_space, _ = env_spaces(env_id)
-    indices = demo_indices(n_demos, seed, n_shipped(env_id))
     settings = dict(BC_DEFAULTS, n_epochs=epochs, n_members=1)
-    start = time.perf_counter()
-    fit = train_bc(
-        load_demos(env_id, indices), obs_space, act_space, seed + member * MEMBER_SEED_STRIDE, settings, progress_bar=False
-    )
-    seconds = time.perf_counter() - start
-    path.parent.mkdir(parents=True, exist_ok=True)
-    save_policy_state(fit.policy, path.with_suffix(".pt"))
-    returns, lengths = evaluate_returns(fit.policy, env_id, episodes, eval_seed(TUNE_EVAL_SEED, seed))
-    return dict(
-        env_id=env_id,
-        n_demos=n_demos,
-        seed=seed,
-        member=member,
-        settings=settings,
-        demo_indices=indices,
-        fit_seconds=seconds,
-        selected_epoch=fit.selected_epoch,
-        validation_mse=fit.validation_mse,
-        returns=returns,
-        lengths=lengths,
-        normalized=float(np.mean(demos.normalize_return(env_id, np.array(returns)))),
-    )
+    fit_seed = seed + member * MEMBER_SEED_STRIDE
+    record = _fit_and_evaluate(env_id, n_demos, seed, fit_seed, settings, episodes, path.with_suffix(".pt"))
+    return dict(member=member, **record)
 
 
 def run_ensemble(env_id: str, member_paths: list[Path], episodes: int, seed: int) -> dict:
