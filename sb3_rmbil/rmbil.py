@@ -363,7 +363,9 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
             return 1.0
         return float(torch.mean(self.controller.step_scale**2))
 
-    def _validation(self, loss_fn: Callable[[torch.Tensor, torch.Generator], torch.Tensor], pairs: bool = False):
+    def _validation(
+        self, loss_fn: Callable[[torch.Tensor, torch.Generator], torch.Tensor], pairs: bool = False
+    ) -> Callable[[], float] | None:
         """:func:`~sb3_rmbil.training.heldout_loss` on the held-out windows (pairs with ``pairs``); None without."""
         if self._val is None:
             return None
