@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -253,8 +254,6 @@ def main_fit(argv: list[str]) -> None:
 
 
 def main() -> None:
-    import sys
-
     if sys.argv[1:2] == ["fit"]:
         main_fit(sys.argv[2:])
         return

@@ -19,7 +19,14 @@ from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 
 from benchmarks.methods.base import Learner
 from benchmarks.methods.evaluation import env_spaces
-from benchmarks.methods.policies import EnsemblePolicy, load_policy_state, make_ensemble, make_policy, save_policy_state
+from benchmarks.methods.policies import (
+    EnsemblePolicy,
+    load_policy_state,
+    make_ensemble,
+    make_policy,
+    read_policy_state,
+    save_policy_state,
+)
 from sb3_rmbil.registry import Registry
 
 #: Every BC setting with its default (``BCLearner.defaults``). ``loss``, ``l2_weight``, ``n_epochs`` and ``n_members``
@@ -176,29 +183,15 @@ def train_bc(
     fraction = float(settings["validation_fraction"])
     train, val_obs, val_acts = split_heldout(demos, fraction) if fraction > 0 else (list(demos), None, None)
     transitions = rollout.flatten_trajectories(train)
+    seeds = [seed + m * MEMBER_SEED_STRIDE for m in range(n_members)]
     fits = [
-        _train_member(
-            transitions,
-            val_obs,
-            val_acts,
-            observation_space,
-            action_space,
-            seed + m * MEMBER_SEED_STRIDE,
-            settings,
-            logger,
-            progress_bar,
-        )
-        for m in range(n_members)
+        _train_member(transitions, val_obs, val_acts, observation_space, action_space, s, settings, logger, progress_bar)
+        for s in seeds
     ]
     first = fits[0]
     members = [
-        dict(
-            seed=seed + m * MEMBER_SEED_STRIDE,
-            selected_epoch=f.selected_epoch,
-            validation_mse=f.validation_mse,
-            validation_curve=f.validation_curve,
-        )
-        for m, f in enumerate(fits)
+        dict(seed=s, selected_epoch=f.selected_epoch, validation_mse=f.validation_mse, validation_curve=f.validation_curve)
+        for s, f in zip(seeds, fits, strict=True)
     ]
     if n_members == 1:
         first.members = members
@@ -294,9 +287,8 @@ class BCLearner(Learner):
 
     def _load(self, directory: Path, env_id: str) -> None:
         obs_space, act_space, _ = env_spaces(env_id)
-        path = directory / "policy.pt"
+        state = read_policy_state(directory / "policy.pt")
         # The file says what it holds (fits written before ``n_members`` existed have no such setting).
-        keys = th.load(path, map_location="cpu", weights_only=True).keys()
-        n_members = len({k.split(".")[1] for k in keys if k.startswith("members.")})
+        n_members = len({k.split(".")[1] for k in state if k.startswith("members.")})
         fresh = make_ensemble(obs_space, act_space, n_members) if n_members else make_policy(obs_space, act_space, "demo")
-        self._policy = load_policy_state(fresh, path)
+        self._policy = load_policy_state(fresh, state)

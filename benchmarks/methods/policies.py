@@ -116,10 +116,6 @@ class EnsemblePolicy(BasePolicy):
     def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:
         return th.stack([m._predict(observation, deterministic=True) for m in self.members]).mean(dim=0)
 
-    def mean_action(self, observation: th.Tensor) -> th.Tensor:
-        """The ensemble's action for a batch of (unnormalized) observations, before clipping."""
-        return self._predict(observation)
-
 
 def make_ensemble(
     observation_space: gym.Space, action_space: gym.Space, n_members: int, normalizer: str = "demo"
@@ -133,8 +129,15 @@ def save_policy_state(policy: nn.Module, path: str | Path) -> None:
     th.save({k: v.detach().clone().cpu() for k, v in policy.state_dict().items()}, path)
 
 
-def load_policy_state(policy: BasePolicy, path: str | Path) -> BasePolicy:
-    """Loads a state dict written by :func:`save_policy_state` into ``policy``, in evaluation mode."""
-    policy.load_state_dict(th.load(path, map_location="cpu", weights_only=True))
+def read_policy_state(path: str | Path) -> dict[str, th.Tensor]:
+    """The state dict written by :func:`save_policy_state` (tensors only, read with ``weights_only=True``)."""
+    return th.load(path, map_location="cpu", weights_only=True)
+
+
+def load_policy_state(policy: BasePolicy, path_or_state: str | Path | dict[str, th.Tensor]) -> BasePolicy:
+    """Loads a state dict written by :func:`save_policy_state` (a path, or what :func:`read_policy_state` read) into
+    ``policy``, in evaluation mode."""
+    state = path_or_state if isinstance(path_or_state, dict) else read_policy_state(path_or_state)
+    policy.load_state_dict(state)
     policy.set_training_mode(False)
     return policy

@@ -128,12 +128,6 @@ class MBILLearner(RMBILLearner):
         super().__init__(**settings)
         self._donor: tuple[RMBIL, dict[str, Any], str] | None = None
 
-    def fingerprint(self) -> dict[str, Any]:
-        """The settings plus the configuration they resolve to, so that a resumed run notices a preset whose
-        content changed under the same name."""
-        config = make_config(self.settings["preset"], **self._overrides()).to_dict()
-        return dict(self.settings, config=config)
-
     def _overrides(self) -> dict[str, Any]:
         overrides = {**super()._overrides(), "sigma_x": 0.0}
         if self.settings["equalize_epochs"]:
