@@ -43,8 +43,9 @@ def _ints(text: str) -> list[int]:
 def apply_overrides(method_settings: dict[str, dict], items: list[str]) -> dict[str, dict]:
     """``method_settings`` with ``--set METHOD.KEY=VALUE`` items applied (``VALUE`` read as JSON, else a string).
 
-    For ``rmbil`` and ``mbil`` the key is ``preset`` (a name of ``sb3_rmbil.presets.PRESETS``) or a field of
-    ``sb3_rmbil.presets.RMBILConfig``; for the other methods, a setting of the learner (``Learner.defaults``).
+    The key is a setting of the learner (``Learner.defaults``, e.g. ``bc.n_members`` or ``rmbil.n_members``); for
+    ``rmbil`` and ``mbil`` it may also be a field of ``sb3_rmbil.presets.RMBILConfig`` (an override of the preset),
+    and ``preset`` must name one of ``sb3_rmbil.presets.PRESETS``.
 
     Raises:
         ValueError: For an item that is not ``METHOD.KEY=VALUE``, an unknown method, or an unknown key.
@@ -64,21 +65,19 @@ def apply_overrides(method_settings: dict[str, dict], items: list[str]) -> dict[
             value = json.loads(text)
         except json.JSONDecodeError:
             value = text
+        settings = M.get_method(method).defaults
         if method in ("rmbil", "mbil") and key == "preset":
             PRESETS.check(value)
-            method_settings[method]["preset"] = value
+        if key in settings and key != "overrides":
+            method_settings[method][key] = value
         elif method in ("rmbil", "mbil"):
             try:
                 check_fields({key: value})
             except TypeError as err:
-                raise ValueError(str(err)) from None
+                raise ValueError(f"{err} (or a setting of the learner: {sorted(settings)})") from None
             method_settings[method].setdefault("overrides", {})[key] = value
         else:
-            if key not in M.get_method(method).defaults:
-                raise ValueError(
-                    f"--set {item}: {method} has no setting {key!r}; valid: {sorted(M.get_method(method).defaults)}"
-                )
-            method_settings[method][key] = value
+            raise ValueError(f"--set {item}: {method} has no setting {key!r}; valid: {sorted(settings)}")
     return method_settings
 
 

@@ -40,6 +40,9 @@ REFERENCE_RANDOM_SEED = 20_000
 DEMO_SEEDS_BELOW = 1_000
 #: Episodes one training seed may take from an evaluation stream.
 EPISODES_PER_SEED = 1_000
+#: Seed offset between ensemble members (BC's policies, RMBIL's fits): member ``m`` of a fit with training seed ``s``
+#: trains with ``s + m * MEMBER_SEED_STRIDE``, so member 0 is the one-model fit of the same seed.
+MEMBER_SEED_STRIDE = 104_729
 
 
 def eval_seed(base: int, training_seed: int) -> int:

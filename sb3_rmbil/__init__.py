@@ -27,6 +27,8 @@ _LAZY = {
     "RMBIL": "sb3_rmbil.rmbil",
     "PhaseResult": "sb3_rmbil.training",
     "RMBILPolicy": "sb3_rmbil.policies",
+    "RMBILEnsemble": "sb3_rmbil.ensemble",
+    "RMBILEnsemblePolicy": "sb3_rmbil.ensemble",
     "RMBILConfig": "sb3_rmbil.presets",
     "PRESETS": "sb3_rmbil.presets",
     "demos": "sb3_rmbil.demos",

@@ -546,18 +546,22 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
         Returns:
             The path written.
         """
-        policy = self.policy
+        meta, state = self.archive_parts()
+        return str(save_archive(path, _FORMAT, meta, state, overwrite))
+
+    def archive_parts(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        """``(meta, state)``: the JSON description and the state dicts that :meth:`save` writes (and
+        :meth:`from_archive_parts` reads), for containers that store several models in one file."""
         meta = {
             "preset": self.preset,
             "config": self.config.to_dict(),
             "sample_period": self.sample_period,
             "observation_space": box_to_json(self.observation_space),
             "action_space": box_to_json(self.action_space),
-            "gain": np.asarray(policy.gain).tolist(),
+            "gain": np.asarray(self.policy.gain).tolist(),
             "fitted_statistics": self._fitted_statistics,
         }
-        state = {name: getattr(self, name).state_dict() for name in _PARTS}
-        return str(save_archive(path, _FORMAT, meta, state, overwrite))
+        return meta, {name: getattr(self, name).state_dict() for name in _PARTS}
 
     @classmethod
     def load(
@@ -582,11 +586,29 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
         """
         device = get_device(device)
         meta, state = load_archive(path, _FORMAT, device)
+        return cls.from_archive_parts(meta, state, device, demonstrations, custom_logger, rng, source=str(path))
+
+    @classmethod
+    def from_archive_parts(
+        cls,
+        meta: dict[str, Any],
+        state: dict[str, Any],
+        device: str | torch.device = "auto",
+        demonstrations: Sequence[types.Trajectory] | None = None,
+        custom_logger: imit_logger.HierarchicalLogger | None = None,
+        rng: np.random.Generator | None = None,
+        source: str = "the model file",
+    ) -> RMBIL:
+        """The model described by :meth:`archive_parts`' ``(meta, state)``; see :meth:`load` for the arguments.
+
+        Raises:
+            ValueError: If the weights do not match the hyperparameters (``source`` names the file in the message).
+        """
         config = dict(meta["config"])
         model = cls(
             observation_space=box_from_json(meta["observation_space"]),
             action_space=box_from_json(meta["action_space"]),
-            device=device,
+            device=get_device(device),
             custom_logger=custom_logger,
             rng=rng,
             preset=meta["preset"],
@@ -602,7 +624,7 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
                 getattr(model, name).load_state_dict(state[name])
             except (KeyError, RuntimeError) as err:
                 raise ValueError(
-                    f"{path}: the weights of {name!r} do not match the hyperparameters in its JSON ({err}). "
+                    f"{source}: the weights of {name!r} do not match the hyperparameters in its JSON ({err}). "
                     "The file was edited or is damaged: save the model again."
                 ) from None
         model.policy.gain = meta["gain"]

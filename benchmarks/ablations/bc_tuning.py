@@ -9,7 +9,7 @@ table can say which criterion picks which setting, and how many environment retu
 Run ``python -m benchmarks.ablations.bc_tuning --env Hopper-v4 --demos 50 --seeds 1``; finished cells are skipped.
 
 With ``--members M`` it instead measures ensembles of the default BC (``n_members``): each tuning seed trains ``M``
-single policies with the seeds an ensemble's members get (``benchmarks.methods.bc.MEMBER_SEED_STRIDE``), evaluates each
+single policies with the seeds an ensemble's members get (``benchmarks.seeds.MEMBER_SEED_STRIDE``), evaluates each
 alone, and then the ensembles of its first ``K`` members for every ``K`` in ``--ensembles``, all on the tuning stream.
 Members are saved (``members/``), so larger ensembles reuse them.
 """
@@ -27,10 +27,10 @@ import torch
 
 from benchmarks.harness.cells import demo_indices, load_demos, n_shipped
 from benchmarks.harness.storage import env_tag, write_json_once
-from benchmarks.methods.bc import BC_DEFAULTS, MEMBER_SEED_STRIDE, train_bc
+from benchmarks.methods.bc import BC_DEFAULTS, train_bc
 from benchmarks.methods.evaluation import env_spaces, evaluate_returns
 from benchmarks.methods.policies import EnsemblePolicy, load_policy_state, make_policy, save_policy_state
-from benchmarks.seeds import TUNE_EVAL_SEED, TUNING_SEEDS_FROM, eval_seed
+from benchmarks.seeds import MEMBER_SEED_STRIDE, TUNE_EVAL_SEED, TUNING_SEEDS_FROM, eval_seed
 from sb3_rmbil import demos
 
 LOSSES = ("mse", "nll")

@@ -27,6 +27,7 @@ from benchmarks.methods.policies import (
     read_policy_state,
     save_policy_state,
 )
+from benchmarks.seeds import MEMBER_SEED_STRIDE
 from sb3_rmbil.registry import Registry
 
 #: Every BC setting with its default (``BCLearner.defaults``). ``loss``, ``l2_weight``, ``n_epochs`` and ``n_members``
@@ -136,11 +137,6 @@ class BCFit:
     validation_mse: float | None = None
     validation_curve: list[float] = dataclasses.field(default_factory=list)
     members: list[dict[str, Any]] = dataclasses.field(default_factory=list)
-
-
-#: Seed offset between ensemble members: member ``m`` of a fit with seed ``s`` trains with ``s + m * MEMBER_SEED_STRIDE``
-#: (member 0 is the single-policy fit of the same seed).
-MEMBER_SEED_STRIDE = 104_729
 
 
 def train_bc(

@@ -12,7 +12,8 @@ from stable_baselines3.common.policies import BasePolicy
 
 from benchmarks.methods.base import Learner
 from benchmarks.methods.evaluation import env_spaces
-from sb3_rmbil import RMBIL
+from benchmarks.seeds import MEMBER_SEED_STRIDE
+from sb3_rmbil import RMBIL, RMBILEnsemble
 from sb3_rmbil.presets import make_config
 
 
@@ -29,16 +30,32 @@ class RMBILLearner(Learner):
         eval_gains: ``K_n`` values set at inference (``model.policy.gain = k``); one variant each, named
             ``rmbil[K=k]``. With a single gain the variant is just ``rmbil``.
         device: Torch device.
+        n_members: Fits per cell (``sb3_rmbil.RMBILEnsemble``, acting with their mean clipped action); member ``m``
+            has seed ``seed + m * MEMBER_SEED_STRIDE``. 1 (the default) is one plain RMBIL fit.
     """
 
     name = "rmbil"
-    defaults: ClassVar[dict[str, Any]] = dict(preset="default", overrides={}, eval_gains=[0.1, 1.0, 10.0], device="cpu")
+    defaults: ClassVar[dict[str, Any]] = dict(
+        preset="default", overrides={}, eval_gains=[0.1, 1.0, 10.0], device="cpu", n_members=1
+    )
 
     def fingerprint(self) -> dict[str, Any]:
         """The settings plus the configuration they resolve to, so that a resumed run notices a preset whose
-        content changed under the same name."""
+        content changed under the same name. ``n_members=1`` is left out, as run folders written before the
+        setting existed hold one-model fits."""
         config = make_config(self.settings["preset"], **self._overrides()).to_dict()
-        return dict(self.settings, config=config)
+        settings = {k: v for k, v in self.settings.items() if not (k == "n_members" and v == 1)}
+        return dict(settings, config=config)
+
+    @property
+    def _n_members(self) -> int:
+        n = self.settings["n_members"]
+        if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+            raise ValueError(f"{self.name}: n_members must be an integer >= 1, got {n!r}.")
+        return n
+
+    def _member_seeds(self, seed: int) -> list[int]:
+        return [seed + m * MEMBER_SEED_STRIDE for m in range(self._n_members)]
 
     def _overrides(self) -> dict[str, Any]:
         return {k: tuple(v) if isinstance(v, list) else v for k, v in self.settings["overrides"].items()}
@@ -57,15 +74,22 @@ class RMBILLearner(Learner):
             **self._overrides(),
         )
 
-    def _make_model(self, demos, env_id, seed, logger) -> RMBIL:
-        return RMBIL(demos, **self._model_kwargs(env_id, seed, logger))
+    def _make_model(self, demos, env_id, seed, logger) -> RMBIL | RMBILEnsemble:
+        kwargs = self._model_kwargs(env_id, seed, logger)
+        if self._n_members == 1:
+            return RMBIL(demos, **kwargs)
+        del kwargs["rng"]
+        return RMBILEnsemble(demos, n_members=self._n_members, seeds=self._member_seeds(seed), **kwargs)
 
     def _fit_info(self) -> dict[str, Any]:
-        return dict(
-            sample_period=self.model.sample_period,
-            rmbil_config=self.model.config.to_dict(),
-            phases=[dataclasses.asdict(r) for r in self.model.history],
-        )
+        """Sample period, configuration and phases (with ``member`` and ``member_seeds`` for an ensemble)."""
+        info: dict[str, Any] = dict(sample_period=self.model.sample_period, rmbil_config=self.model.config.to_dict())
+        if isinstance(self.model, RMBILEnsemble):
+            info["member_seeds"] = self.model.seeds
+            info["phases"] = [dict(dataclasses.asdict(r), member=m) for m, h in enumerate(self.model.history) for r in h]
+        else:
+            info["phases"] = [dataclasses.asdict(r) for r in self.model.history]
+        return info
 
     def _fit(self, demos, env_id, seed, *, logger, progress_bar) -> dict[str, Any]:
         self.model = self._make_model(demos, env_id, seed, logger)
@@ -90,11 +114,13 @@ class RMBILLearner(Learner):
             self.model.policy.gain = saved
 
     def save(self, directory: str | Path) -> None:
-        """Writes ``rmbil.zip`` (``RMBIL.save``: hyperparameters, spaces and all weights, the dynamics included)."""
+        """Writes ``rmbil.zip`` (``RMBIL.save`` or ``RMBILEnsemble.save``: hyperparameters, spaces and all weights,
+        the dynamics included)."""
         self.model.save(Path(directory) / "rmbil.zip")
 
     def _load(self, directory: Path, env_id: str) -> None:
-        self.model = RMBIL.load(directory / "rmbil.zip", device=self.settings["device"])
+        cls = RMBIL if self._n_members == 1 else RMBILEnsemble
+        self.model = cls.load(directory / "rmbil.zip", device=self.settings["device"])
         self._policy = self.model.policy
 
 
@@ -121,7 +147,13 @@ class MBILLearner(RMBILLearner):
 
     name = "mbil"
     defaults: ClassVar[dict[str, Any]] = dict(
-        preset="default", overrides={}, eval_gains=None, device="cpu", equalize_epochs=True, reuse_dynamics=True
+        preset="default",
+        overrides={},
+        eval_gains=None,
+        device="cpu",
+        n_members=1,
+        equalize_epochs=True,
+        reuse_dynamics=True,
     )
 
     def __init__(self, **settings: Any) -> None:
@@ -153,8 +185,19 @@ class MBILLearner(RMBILLearner):
         if self._donor is None:
             return {**super()._fit(demos, env_id, seed, logger=logger, progress_bar=progress_bar), "dynamics_from": None}
         donor, donor_info, directory = self._donor
+        kwargs = self._model_kwargs(env_id, seed, logger)
         try:
-            self.model = RMBIL.from_parts(demos, dynamics_from=donor, **self._model_kwargs(env_id, seed, logger))
+            if isinstance(donor, RMBILEnsemble) != (self._n_members > 1) or (
+                isinstance(donor, RMBILEnsemble) and donor.seeds != self._member_seeds(seed)
+            ):
+                raise ValueError(
+                    f"it has other members ({getattr(donor, 'seeds', [seed])} against {self._member_seeds(seed)})."
+                )
+            if isinstance(donor, RMBILEnsemble):
+                del kwargs["rng"]
+                self.model = RMBILEnsemble.from_parts(demos, dynamics_from=donor, **kwargs)
+            else:
+                self.model = RMBIL.from_parts(demos, dynamics_from=donor, **kwargs)
         except ValueError as err:
             raise ValueError(
                 f"mbil cannot reuse the Neural ODE of the rmbil fit in {directory}: {err} Give both methods the same "
@@ -162,9 +205,9 @@ class MBILLearner(RMBILLearner):
             ) from None
         self.model.learn(progress_bar=progress_bar)  # phase 1 is recorded as "reused"
         self._policy = self.model.policy
-        donor_phase = next(p for p in donor_info["phases"] if p["phase"] == "dynamics")
+        donor_phases = [p for p in donor_info["phases"] if p["phase"] == "dynamics"]  # one per member
         return dict(
             self._fit_info(),
-            dynamics_from=dict(fit=directory, phase=donor_phase),
-            reused_seconds=float(donor_phase["seconds"]),
+            dynamics_from=dict(fit=directory, phase=donor_phases[0] if len(donor_phases) == 1 else donor_phases),
+            reused_seconds=float(sum(p["seconds"] for p in donor_phases)),
         )

@@ -328,6 +328,42 @@ def test_mbil_refuses_a_neural_ode_of_other_demonstrations(tmp_path: Path) -> No
         mbil.fit(other, "Hopper-v4", seed=0, progress_bar=False)
 
 
+def test_an_rmbil_ensemble_cell_fits_its_members_and_mbil_shares_their_neural_odes(tmp_path: Path) -> None:
+    from benchmarks.seeds import MEMBER_SEED_STRIDE
+
+    settings = {
+        "rmbil": dict(overrides=TINY_RMBIL, eval_gains=[0.1], n_members=2),
+        "mbil": dict(overrides=TINY_RMBIL, n_members=2),
+    }
+    config = _config(tmp_path / "run", method_settings=settings)
+    storage.open_run(config, ["mbil"])
+    mbil, info = cells.ensure_fit(config, "Hopper-v4", "mbil", 1, 0)
+    rmbil, rinfo = cells.ensure_fit(config, "Hopper-v4", "rmbil", 1, 0)  # loaded from its folder
+    assert rinfo["member_seeds"] == [0, MEMBER_SEED_STRIDE] == rmbil.model.seeds
+    assert [p["member"] for p in rinfo["phases"]] == [0] * 4 + [1] * 4
+    for donor, member in zip(rmbil.model.members, mbil.model.members, strict=True):
+        for key, value in donor.dynamics.state_dict().items():
+            np.testing.assert_array_equal(member.dynamics.state_dict()[key].numpy(), value.numpy())
+    dynamics_seconds = [p["seconds"] for p in rinfo["phases"] if p["phase"] == "dynamics"]
+    assert info["reused_seconds"] == pytest.approx(sum(dynamics_seconds))
+    # Member 0 is the one-model fit of the cell's seed.
+    single = M.make_learner("rmbil", overrides=TINY_RMBIL, eval_gains=[0.1])
+    trajs = cells.load_demos("Hopper-v4", rinfo["demo_indices"], "stochastic", 50)
+    single.fit(trajs, "Hopper-v4", 0, progress_bar=False)
+    obs = np.asarray(trajs[0].obs[:9], dtype=np.float32)
+    member0 = rmbil.model.members[0].policy.predict(obs, deterministic=True)[0]
+    np.testing.assert_array_equal(member0, single.policy.predict(obs, deterministic=True)[0])
+    assert not np.allclose(rmbil.policy.predict(obs, deterministic=True)[0], member0)
+    assert "n_members" not in single.fingerprint() and config.learner("rmbil").fingerprint()["n_members"] == 2
+
+
+def test_mbil_refuses_an_rmbil_cell_with_other_members(tmp_path: Path) -> None:
+    settings = {"rmbil": dict(overrides=TINY_RMBIL, eval_gains=[0.1], n_members=2), "mbil": dict(overrides=TINY_RMBIL)}
+    config = _config(tmp_path / "run", method_settings=settings)
+    with pytest.raises(ValueError, match="other members"):
+        cells.ensure_fit(config, "Hopper-v4", "mbil", 1, 0)
+
+
 def test_mbil_without_companion_trains_its_own_dynamics() -> None:
     mbil = M.make_learner("mbil", overrides=TINY_RMBIL)
     assert mbil.companion() == "rmbil"
