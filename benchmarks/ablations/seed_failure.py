@@ -1,0 +1,202 @@
+"""Why an RMBIL seed fails, and whether anything offline sees it (issue #15, reliability).
+
+For the one-model RMBIL fits of one env and number of demonstrations in a harness run folder, it measures:
+
+* **offline** (no environment): the policy's action error on held-out (deterministic-expert) demonstration states,
+  the implied action error, the Neural ODE's open-loop error after 10 and 50 steps, and the policy rolled out inside
+  its own Neural ODE from held-out starts (``sb3_rmbil.diagnostics.model_rollout``);
+* **cross-model** (no environment): the policy rolled out inside the *other* fits' Neural ODEs (same demonstrations),
+  as the share of steps before a state leaves the demonstrations (nearest demonstrated state more than 1 away in
+  normalized units);
+* **real** (uses the environment, to explain, not to select): the first step at which the real closed loop leaves the
+  demonstrations, and the fit's own 10-step open-loop error along its real trajectory, early and late;
+* **ensembles**: the mean clipped action of all fits and of every pair (``sb3_rmbil.RMBILEnsemble.from_members``).
+
+Returns are on the tuning stream (:data:`benchmarks.seeds.TUNE_EVAL_SEED`), never the harness's evaluation stream;
+the fits' harness returns are read from the run's cells. Run::
+
+    python -m benchmarks.ablations.seed_failure --run benchmarks/results/hopper_fast --env Hopper-v4 --demos 50
+
+It writes ``seed_failure_<env>_n<demos>.json`` and ``.md`` into ``--out`` (default: the run folder) and refuses to
+overwrite them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from benchmarks.harness.storage import env_tag
+from benchmarks.methods.evaluation import evaluate_returns
+from benchmarks.seeds import TUNE_EVAL_SEED
+from sb3_rmbil import RMBIL, RMBILEnsemble, demos
+from sb3_rmbil.diagnostics import implied_action_error, model_rollout, open_loop_error
+
+#: Distance (normalized state units) to the nearest demonstrated state beyond which a state is "off the data".
+OFF_DATA = 1.0
+
+
+def _normalized_mean(env_id: str, returns: list[float]) -> float:
+    return float(np.mean(demos.normalize_return(env_id, np.asarray(returns))))
+
+
+@torch.no_grad()
+def _action_mse(model: RMBIL, trajs) -> float:
+    obs = np.concatenate([t.obs[:-1] for t in trajs]).astype(np.float32)
+    acts = np.concatenate([t.acts for t in trajs]).astype(np.float32)
+    pred, _ = model.policy.predict(obs, deterministic=True)
+    norm = model.act_normalizer
+    return torch.mean((norm(torch.as_tensor(pred)) - norm(torch.as_tensor(acts))) ** 2).item()
+
+
+@torch.no_grad()
+def _on_data_share(policy_fit: RMBIL, model_fit: RMBIL, starts: np.ndarray, cloud: np.ndarray, steps: int) -> float:
+    """Mean share of ``steps`` before ``policy_fit``'s policy, rolled out in ``model_fit``'s Neural ODE, is off the data."""
+    x = torch.as_tensor(starts, dtype=torch.float32)
+    cloud_n = policy_fit.obs_normalizer(torch.as_tensor(cloud, dtype=torch.float32))
+    low, high = (torch.as_tensor(b, dtype=torch.float32) for b in (policy_fit.action_space.low, policy_fit.action_space.high))
+    first_off = torch.full((len(x),), steps, dtype=torch.long)
+    for t in range(steps):
+        u = torch.maximum(torch.minimum(policy_fit.policy._predict(x, deterministic=True), high), low)
+        xn = model_fit.dynamics.step(model_fit.obs_normalizer(x), model_fit.act_normalizer(u), model_fit.sample_period)
+        x = model_fit.obs_normalizer.inverse(xn)
+        dist = torch.cdist(policy_fit.obs_normalizer(x), cloud_n).min(dim=1).values
+        off = ~torch.isfinite(dist) | (dist > OFF_DATA)
+        first_off = torch.where(off & (first_off == steps), torch.full_like(first_off, t), first_off)
+    return first_off.float().mean().item() / steps
+
+
+@torch.no_grad()
+def _real_divergence(model: RMBIL, env_id: str, cloud: np.ndarray, episodes: int, seed: int) -> dict[str, float]:
+    """First step off the data of the real closed loop, and the model's 10-step error along it (early / late)."""
+    cloud_n = model.obs_normalizer(torch.as_tensor(cloud, dtype=torch.float32))
+    env = gym.make(env_id)
+    first, early, late, lengths = [], [], [], []
+    for ep in range(episodes):
+        obs, _ = env.reset(seed=seed + ep)
+        states, actions = [obs], []
+        while True:
+            action, _ = model.policy.predict(obs, deterministic=True)
+            obs, _, terminated, truncated, _ = env.step(action)
+            states.append(obs)
+            actions.append(action)
+            if terminated or truncated:
+                break
+        x = model.obs_normalizer(torch.as_tensor(np.asarray(states), dtype=torch.float32))
+        u = model.act_normalizer(torch.as_tensor(np.asarray(actions), dtype=torch.float32))
+        dist = torch.cdist(x, cloud_n).min(dim=1).values
+        off = torch.nonzero(dist > OFF_DATA)
+        first.append(int(off[0]) if len(off) else len(actions))
+        lengths.append(len(actions))
+        k = 10
+        n = len(actions) - k
+        if n > 0:
+            pred = model.dynamics.rollout(x[:n], torch.stack([u[i : i + k] for i in range(n)]), model.sample_period)
+            err = torch.mean((pred[:, -1] - x[k : k + n]) ** 2, dim=1)
+            early.append(err[: min(50, n)].mean().item())
+            late.append(err[min(50, n) - 1 :][-50:].mean().item())
+    env.close()
+    return dict(
+        episode_length=float(np.mean(lengths)),
+        first_step_off_data=float(np.mean(first)),
+        open_loop_10_first_50_steps=float(np.mean(early)),
+        open_loop_10_last_50_steps=float(np.mean(late)),
+    )
+
+
+def analyse(run: Path, env_id: str, n_demos: int, episodes: int = 20, real_episodes: int = 4, steps: int = 300) -> dict:
+    """Every measurement of the module docstring for the ``rmbil`` fits ``n<n_demos>_s*`` of ``run``."""
+    fit_root = run / "fits" / env_tag(env_id) / "rmbil"
+    names = sorted(p.name for p in fit_root.iterdir() if p.name.startswith(f"n{n_demos}_s") and (p / "fit.json").exists())
+    if not names:
+        raise SystemExit(f"no finished rmbil fits n{n_demos}_s* under {fit_root}")
+    fits = {n: RMBIL.load(fit_root / n / "rmbil.zip", device="cpu") for n in names}
+    train_sets = {n: json.loads((fit_root / n / "fit.json").read_text())["demo_indices"] for n in names}
+    held = demos.load(env_id, None, kind="deterministic")[:20]  # never trained on: the deterministic expert's episodes
+    stochastic = demos.load(env_id, None, kind="stochastic")
+    cloud = np.concatenate([t.obs for t in stochastic]).astype(np.float32)
+    starts = np.stack([t.obs[0] for t in held]).astype(np.float32)
+    rows = {}
+    for name, model in fits.items():
+        cell = json.loads((run / "demos" / "cells" / env_tag(env_id) / "rmbil" / f"{name}.json").read_text())
+        variant = next(v for k, v in cell["variants"].items() if k in ("rmbil", f"rmbil[K={model.config.gain:g}]"))
+        inside = model_rollout(model, held, steps=steps, support=[stochastic[i] for i in train_sets[name]] + list(held))
+        rows[name] = dict(
+            harness_normalized=_normalized_mean(env_id, variant["returns"]),
+            offline=dict(
+                heldout_action_mse=_action_mse(model, held[:10]),
+                implied_action_mse=implied_action_error(model, held[:10]),
+                **{f"open_loop_mse_{k}": v for k, v in open_loop_error(model, held[:10], (10, 50)).items()},
+                own_model_steps_on_data=inside["steps_on_support"] / steps,
+            ),
+            other_models_steps_on_data={
+                other: _on_data_share(model, fits[other], starts, cloud, steps) for other in names if other != name
+            },
+            real=_real_divergence(model, env_id, cloud, real_episodes, TUNE_EVAL_SEED + 900),
+        )
+    ensembles = {}
+    for size in range(2, len(names) + 1):
+        for group in itertools.combinations(names, size):
+            policy = RMBILEnsemble.from_members([fits[n] for n in group]).policy
+            returns, _ = evaluate_returns(policy, env_id, episodes, TUNE_EVAL_SEED)
+            ensembles["+".join(group)] = _normalized_mean(env_id, returns)
+    singles = {}
+    for name in names:
+        returns, _ = evaluate_returns(fits[name].policy, env_id, episodes, TUNE_EVAL_SEED)
+        singles[name] = _normalized_mean(env_id, returns)
+    return dict(env_id=env_id, n_demos=n_demos, run=str(run), fits=rows, tuning_stream_single=singles, ensembles=ensembles)
+
+
+def to_markdown(result: dict) -> str:
+    """The result as two Markdown tables."""
+    lines = [
+        f"# Why a seed fails: {result['env_id']}, {result['n_demos']} demonstrations (`{result['run']}`)",
+        "",
+        "| fit | harness | tuning stream | held-out action MSE | implied | open-loop 10 / 50 | own model on data | "
+        "other models on data | real: first step off data / length | real: model 10-step error early / late |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, row in result["fits"].items():
+        off, real = row["offline"], row["real"]
+        others = " / ".join(f"{v:.2f}" for v in row["other_models_steps_on_data"].values())
+        lines.append(
+            f"| {name} | {row['harness_normalized']:.3f} | {result['tuning_stream_single'][name]:.3f} | "
+            f"{off['heldout_action_mse']:.4f} | {off['implied_action_mse']:.4f} | {off['open_loop_mse_10']:.4f} / "
+            f"{off['open_loop_mse_50']:.3f} | {off['own_model_steps_on_data']:.2f} | {others} | "
+            f"{real['first_step_off_data']:.0f} / {real['episode_length']:.0f} | "
+            f"{real['open_loop_10_first_50_steps']:.3f} / {real['open_loop_10_last_50_steps']:.3f} |"
+        )
+    lines += ["", "| mean-action ensemble | tuning stream |", "|---|---|"]
+    lines += [f"| {group} | {value:.3f} |" for group, value in result["ensembles"].items()]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.ablations.seed_failure", description=__doc__.split("\n\n")[0])
+    p.add_argument("--run", type=Path, required=True, help="a harness run folder with rmbil fits")
+    p.add_argument("--env", default="Hopper-v4")
+    p.add_argument("--demos", type=int, default=50)
+    p.add_argument("--episodes", type=int, default=20, help="tuning-stream episodes per policy")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default: the run folder)")
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    out = args.out or args.run
+    stem = out / f"seed_failure_{env_tag(args.env)}_n{args.demos}"
+    for suffix in (".json", ".md"):
+        if stem.with_suffix(suffix).exists():
+            raise SystemExit(f"{stem.with_suffix(suffix)} exists; remove it or pass another --out.")
+    result = analyse(args.run, args.env, args.demos, args.episodes)
+    out.mkdir(parents=True, exist_ok=True)
+    stem.with_suffix(".json").write_text(json.dumps(result, indent=1))
+    stem.with_suffix(".md").write_text(to_markdown(result))
+    print(to_markdown(result))
+
+
+if __name__ == "__main__":
+    main()

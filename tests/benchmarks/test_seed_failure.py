@@ -1,0 +1,64 @@
+"""The seed-failure analysis runs end to end on a tiny run folder and refuses to overwrite its outputs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from benchmarks import experiments
+from benchmarks.ablations import seed_failure
+from benchmarks.harness import config as hconfig
+
+TINY_RMBIL = dict(
+    dynamics_hidden=(16,),
+    controller_hidden=(16,),
+    generator_hidden=(16,),
+    dynamics_epochs=1,
+    controller_epochs=1,
+    robust_epochs=1,
+    generator_epochs=1,
+    windows_per_epoch=64,
+    batch_size=32,
+)
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory) -> Path:
+    run_dir = tmp_path_factory.mktemp("seed_failure") / "run"
+    config = hconfig.HarnessConfig(
+        run_dir=run_dir,
+        method_settings={"rmbil": dict(overrides=TINY_RMBIL, eval_gains=[0.1])},
+        eval_episodes=1,
+        max_demo_steps=50,
+        eval_envs=1,
+        progress=False,
+    )
+    experiments.run_experiments(config, ["demos"], ["Hopper-v4"], ["rmbil"], [1], [0, 1], [1])
+    return run_dir
+
+
+def test_analysis_reports_every_fit_and_every_ensemble(tiny_run: Path) -> None:
+    result = seed_failure.analyse(tiny_run, "Hopper-v4", 1, episodes=1, real_episodes=1, steps=5)
+    assert sorted(result["fits"]) == ["n1_s0", "n1_s1"]
+    row = result["fits"]["n1_s0"]
+    assert set(row["other_models_steps_on_data"]) == {"n1_s1"}
+    assert 0.0 <= row["offline"]["own_model_steps_on_data"] <= 1.0
+    assert row["real"]["first_step_off_data"] <= row["real"]["episode_length"]
+    assert list(result["ensembles"]) == ["n1_s0+n1_s1"]
+    table = seed_failure.to_markdown(result)
+    assert "| n1_s1 |" in table and "| n1_s0+n1_s1 |" in table
+
+
+def test_cli_refuses_to_overwrite(tiny_run: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "seed_failure_Hopper-v4_n1.md").write_text("mine")
+    with pytest.raises(SystemExit, match="exists"):
+        seed_failure.main(["--run", str(tiny_run), "--demos", "1", "--out", str(out)])
+    assert (out / "seed_failure_Hopper-v4_n1.md").read_text() == "mine"
+    assert not (out / "seed_failure_Hopper-v4_n1.json").exists()
+    with pytest.raises(SystemExit, match="no finished rmbil fits"):
+        seed_failure.analyse(tiny_run, "Hopper-v4", 7)
+    json.dumps(seed_failure.analyse(tiny_run, "Hopper-v4", 1, episodes=1, real_episodes=1, steps=3))  # JSON-able
