@@ -101,7 +101,8 @@ DYNAMICS_STRUCTURES: Registry[type[nn.Module]] = Registry(
 
 
 class _ZOHField(nn.Module):
-    """The vector field seen by the solver over one ZOH interval, with the held input as an attribute.
+    """The vector field seen by the solver over one ZOH interval, with the held input and the output scale as
+    attributes (set by :meth:`ActuatedNeuralODE.step`).
 
     It is a module (not a closure) so that ``torchdiffeq.odeint_adjoint`` can find the parameters of ``f_theta``.
     """
@@ -110,10 +111,11 @@ class _ZOHField(nn.Module):
         super().__init__()
         self.field = field
         self.u: torch.Tensor | None = None
+        self.scale: torch.Tensor | None = None
 
     def forward(self, t: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         del t  # the input is constant over the interval: the field is autonomous there
-        return self.field(y, self.u)
+        return self.scale * self.field(y, self.u)
 
 
 class _ZOHAugmentedField(nn.Module):
@@ -127,17 +129,23 @@ class _ZOHAugmentedField(nn.Module):
         super().__init__()
         self.field = field
         self.state_dim = state_dim
+        self.scale: torch.Tensor | None = None
 
     def forward(self, t: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         del t
         x, u = y[..., : self.state_dim], y[..., self.state_dim :]
-        return torch.cat([self.field(x, u), torch.zeros_like(u)], dim=-1)
+        return torch.cat([self.scale * self.field(x, u), torch.zeros_like(u)], dim=-1)
 
 
 class ActuatedNeuralODE(nn.Module):
     """Actuated Neural ODE ``dx/dt = f_theta(x, u)`` with a zero-order hold on ``u``.
 
-    States and inputs are in normalized units (see :class:`~sb3_rmbil.normalization.Normalizer`).
+    States and inputs are in normalized units (see :class:`~sb3_rmbil.normalization.Normalizer`). The model's own
+    clock counts ``time_scale`` time units as one: ``step(x, u, dt)`` integrates ``output_scale * f_theta`` over
+    ``dt / time_scale``. With ``time_scale`` = the sample period and ``output_scale`` = the spread of one demonstrated
+    step (``RMBILConfig.time_unit="sample"``), one interval is 1 whatever unit the sample period is given in, and
+    ``f_theta``'s targets are of order 1; with both at 1 (``"period"``) ``f_theta`` is the derivative in the caller's
+    time unit.
 
     Args:
         state_dim: Size of the state ``x``.
@@ -150,9 +158,10 @@ class ActuatedNeuralODE(nn.Module):
         atol: Absolute tolerance of adaptive solvers.
         substeps: Fixed-grid steps per ZOH interval (ignored by adaptive solvers).
         adjoint: Back-propagate with the adjoint method (``torchdiffeq.odeint_adjoint``), trading compute for memory.
+        time_scale: Time units per unit of the model's clock (see above).
 
     Raises:
-        ValueError: For an unknown solver or structure, or ``substeps < 1``.
+        ValueError: For an unknown solver or structure, ``substeps < 1`` or ``time_scale <= 0``.
     """
 
     def __init__(
@@ -167,12 +176,18 @@ class ActuatedNeuralODE(nn.Module):
         atol: float = 1e-4,
         substeps: int = 1,
         adjoint: bool = False,
+        time_scale: float = 1.0,
     ) -> None:
         super().__init__()
         self.solver_spec = get_solver(solver)
         field_class = DYNAMICS_STRUCTURES.get(structure)
         if substeps < 1:
             raise ValueError(f"substeps must be >= 1, got {substeps}.")
+        if not time_scale > 0:
+            raise ValueError(f"time_scale must be > 0, got {time_scale}.")
+        self.time_scale = float(time_scale)
+        #: Per-dimension scale of ``f_theta``'s output (a buffer, set from the demonstrations with ``"sample"``).
+        self.register_buffer("output_scale", torch.ones(state_dim))
         self.state_dim, self.action_dim = state_dim, action_dim
         self.solver, self.rtol, self.atol, self.substeps, self.adjoint = solver, rtol, atol, substeps, adjoint
         self.field = field_class(state_dim, action_dim, hidden, activation)
@@ -180,8 +195,8 @@ class ActuatedNeuralODE(nn.Module):
         self._zoh_aug = _ZOHAugmentedField(self.field, state_dim)
 
     def derivative(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        """``f_theta(x, u)``: the time derivative of the normalized state."""
-        return self.field(x, u)
+        """The time derivative of the normalized state, per unit of the caller's time."""
+        return self.output_scale * self.field(x, u) / self.time_scale
 
     def step(self, x: torch.Tensor, u: torch.Tensor, dt: float) -> torch.Tensor:
         """Integrates one ZOH interval of length ``dt`` from ``x`` with ``u`` held constant.
@@ -195,8 +210,10 @@ class ActuatedNeuralODE(nn.Module):
             The states at the end of the interval, shape ``(batch, state_dim)``.
         """
         n_points = 2 if self.solver_spec.adaptive else self.substeps + 1
-        t = torch.linspace(0.0, dt, n_points, dtype=x.dtype, device=x.device)
+        t = torch.linspace(0.0, dt / self.time_scale, n_points, dtype=x.dtype, device=x.device)
         kwargs = {"method": self.solver, "rtol": self.rtol, "atol": self.atol}
+        # The scale stays set: the adjoint's backward pass evaluates the field after odeint_adjoint has returned.
+        self._zoh.scale = self._zoh_aug.scale = self.output_scale
         if self.adjoint:
             y = torchdiffeq.odeint_adjoint(
                 self._zoh_aug, torch.cat([x, u], dim=-1), t, adjoint_params=tuple(self.field.parameters()), **kwargs

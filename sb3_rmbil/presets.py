@@ -30,6 +30,17 @@ TOL_UNITS: Registry[str] = Registry(
 )
 
 
+#: Clocks of the Neural ODE (``RMBILConfig.time_unit``).
+TIME_UNITS: Registry[str] = Registry(
+    "time unit",
+    {
+        "period": "the sample period's own unit: f_theta is the derivative per second if the period is in seconds",
+        "sample": "one sample, with f_theta's output scaled by the spread of one demonstrated step: the fit does "
+        "not depend on the unit (or presence) of the sample period",
+    },
+)
+
+
 @dataclass(frozen=True)
 class RMBILConfig:
     """Every hyperparameter of RMBIL, with its default.
@@ -89,6 +100,10 @@ class RMBILConfig:
         tol_unit: Unit of ``dynamics_tol``, ``controller_tol`` and ``robust_tol`` (see :data:`TOL_UNITS`):
             ``"absolute"`` (the paper: squared normalized state) or ``"step"`` (a share of the mean variance of one
             demonstrated step, so that a tolerance means the same on any system and sample period).
+        time_unit: The Neural ODE's clock (see :data:`TIME_UNITS`): ``"period"`` (every preset so far: one interval
+            lasts ``sample_period`` of the caller's time, so seconds and samples give different fits) or ``"sample"``
+            (one interval lasts 1 and ``f_theta``'s output is scaled by the spread of one demonstrated step, so the
+            fit is the same whatever unit ``sample_period`` is given in, or without it).
     """
 
     dynamics_hidden: tuple[int, ...] = (256, 256)
@@ -132,6 +147,7 @@ class RMBILConfig:
     patience: int = 0
     min_improvement: float = 1e-3
     tol_unit: str = "absolute"
+    time_unit: str = "period"
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):  # types first, so every check below compares numbers
@@ -142,6 +158,7 @@ class RMBILConfig:
         NOISE_MODES.check(self.noise_mode)
         NOISE_TARGETS.check(self.noise_target)
         TOL_UNITS.check(self.tol_unit)
+        TIME_UNITS.check(self.time_unit)
         if self.gain <= 0:
             raise ValueError(f"gain (K_n) must be > 0, got {self.gain}; the paper trains with 0.1.")
         if self.sigma_x < 0:
@@ -214,7 +231,7 @@ ARCHITECTURE_FIELDS: tuple[str, ...] = (
 
 #: Fields that say how the trained Neural ODE is integrated: changing them changes the model the controller was
 #: trained through, so a reused Neural ODE keeps them.
-INTEGRATION_FIELDS: tuple[str, ...] = ("solver", "rtol", "atol", "substeps", "adjoint")
+INTEGRATION_FIELDS: tuple[str, ...] = ("solver", "rtol", "atol", "substeps", "adjoint", "time_unit")
 
 #: Fields that shape phase 1 (the Neural ODE). Two fits with the same data, seed and these fields train the same
 #: dynamics model, whatever their controller, noise and generator settings (:meth:`sb3_rmbil.RMBIL.from_parts`).

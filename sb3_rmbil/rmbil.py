@@ -66,7 +66,8 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
         custom_logger: An imitation ``HierarchicalLogger``; per-epoch losses are recorded under ``rmbil/...``.
         preset: Name of a preset of :data:`sb3_rmbil.presets.PRESETS` (``"default"``, ``"paper"``, ``"tiny"``).
         sample_period: Time between two samples, e.g. ``env.unwrapped.dt``. When None, one sample is one time unit.
-            Pass it: in principle it only rescales ``f_theta``, but on Hopper leaving it out changed the result.
+            With ``time_unit="period"`` (every preset) its unit changes the fit: pass it (on Hopper leaving it out
+            changed the result). With ``time_unit="sample"`` the fit is the same with it, without it, or in any unit.
         **hyperparameters: Overrides of any field of :class:`sb3_rmbil.presets.RMBILConfig`.
 
     Raises:
@@ -139,6 +140,7 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
             atol=cfg.atol,
             substeps=cfg.substeps,
             adjoint=cfg.adjoint,
+            time_scale=self.sample_period if cfg.time_unit == "sample" else 1.0,
         ).to(self.device)
         self.controller = NDIController(n, m, cfg.controller_hidden, cfg.activation, cfg.gain).to(self.device)
         self.generator = CVAEGenerator(n, cfg.latent_dim, cfg.generator_hidden, cfg.activation).to(self.device)
@@ -193,6 +195,8 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
         step_std = steps.std(dim=0, unbiased=False).clamp_min(1e-3)
         self.generator.step_scale.copy_(step_std)
         self.controller.step_scale.copy_(step_std)
+        if self.config.time_unit == "sample":
+            self.dynamics.output_scale.copy_(step_std)
         self._fitted_statistics = True
 
     @property
@@ -619,6 +623,9 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
         if "nu_scale" in controller:  # files of sb3_rmbil <= 0.1 stored train_gain * step_scale in one buffer
             controller["step_scale"] = controller.pop("nu_scale") / model.config.gain
             state = {**state, "controller": controller}
+        dynamics = state.get("dynamics", {})
+        if "output_scale" not in dynamics and model.config.time_unit == "period":  # files from before time_unit
+            state = {**state, "dynamics": {**dynamics, "output_scale": model.dynamics.output_scale.clone()}}
         for name in _PARTS:
             try:
                 getattr(model, name).load_state_dict(state[name])

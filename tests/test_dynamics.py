@@ -104,3 +104,21 @@ def test_learned_dynamics_open_loop_error_over_50_steps_is_small(affine_mbil) ->
         errors.append(torch.mean((pred[0, -1] - true[0, -1]) ** 2).item())
     # Normalized units: the state variance is 1, so 0.01 is 1% of it after 50 steps (measured: about 7e-4).
     assert np.mean(errors) < 0.01
+
+
+def test_time_scale_makes_the_interval_unit_free_and_derivative_is_per_caller_time() -> None:
+    torch.manual_seed(0)
+    seconds = ActuatedNeuralODE(3, 2, hidden=(16,), solver="euler", time_scale=0.008)
+    samples = ActuatedNeuralODE(3, 2, hidden=(16,), solver="euler", time_scale=1.0)
+    samples.load_state_dict(seconds.state_dict())
+    for model in (seconds, samples):
+        model.output_scale.copy_(torch.tensor([0.5, 2.0, 1.0]))
+    x, u = torch.randn(4, 3), torch.randn(4, 2)
+    step_s, step_1 = seconds.step(x, u, 0.008), samples.step(x, u, 1.0)
+    assert torch.equal(step_s, step_1)  # one interval is one interval, whatever the unit
+    with torch.no_grad():
+        expected = x + 0.008 * seconds.derivative(x, u)  # Euler: one step of the derivative per second
+    torch.testing.assert_close(step_s, expected)
+    torch.testing.assert_close(seconds.derivative(x, u) * 0.008, samples.derivative(x, u))
+    with pytest.raises(ValueError, match="time_scale must be > 0"):
+        ActuatedNeuralODE(3, 2, time_scale=0.0)

@@ -324,3 +324,42 @@ def test_discrete_actions_are_refused_by_name() -> None:
 def test_predict_refuses_nan_observations(fitted) -> None:
     with pytest.raises(ValueError, match="NaN"):
         fitted.policy.predict(np.array([np.nan, 0.0], np.float32), deterministic=True)
+
+
+@pytest.mark.parametrize("time_unit, same", [("sample", True), ("period", False)])
+def test_time_unit_sample_gives_the_same_fit_in_seconds_samples_or_milliseconds(demos, time_unit, same) -> None:
+    obs = np.concatenate([t.obs[:-1] for t in demos])[:40]
+    actions = []
+    for period in (0.05, None, 50.0):
+        model = RMBIL(demos, rng=np.random.default_rng(0), sample_period=period, time_unit=time_unit, **FAST)
+        actions.append(model.learn(progress_bar=False).policy.predict(obs, deterministic=True)[0])
+    if same:
+        np.testing.assert_array_equal(actions[0], actions[1])
+        np.testing.assert_array_equal(actions[0], actions[2])
+    else:
+        assert not np.allclose(actions[0], actions[1])
+
+
+def test_a_file_from_before_time_unit_loads_and_acts_the_same(tmp_path, demos, fitted) -> None:
+    path = fitted.save(tmp_path / "m.zip")
+    with zipfile.ZipFile(path) as archive:
+        meta = json.loads(archive.read("rmbil.json"))
+        state = torch.load(io.BytesIO(archive.read("state.pth")), weights_only=True)
+    del meta["config"]["time_unit"]
+    del state["dynamics"]["output_scale"]
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    old = tmp_path / "old.zip"
+    with zipfile.ZipFile(old, "w") as archive:
+        archive.writestr("rmbil.json", json.dumps(meta))
+        archive.writestr("state.pth", buffer.getvalue())
+    loaded = RMBIL.load(old, device="cpu")
+    assert loaded.config.time_unit == "period"
+    obs = np.concatenate([t.obs[:-1] for t in demos])[:20]
+    np.testing.assert_array_equal(
+        loaded.policy.predict(obs, deterministic=True)[0], fitted.policy.predict(obs, deterministic=True)[0]
+    )
+    x = torch.as_tensor(obs[:5], dtype=torch.float32)
+    u = torch.zeros(5, loaded.action_space.shape[0])
+    with torch.no_grad():
+        assert torch.equal(loaded.dynamics.step(x, u, loaded.sample_period), fitted.dynamics.step(x, u, fitted.sample_period))

@@ -16,6 +16,10 @@ from benchmarks.seeds import MEMBER_SEED_STRIDE
 from sb3_rmbil import RMBIL, RMBILEnsemble
 from sb3_rmbil.presets import make_config
 
+#: Settings (``n_members``) and configuration fields (``time_unit``) added after run folders existed, with the value
+#: that means what the folders written before them hold.
+_LEGACY: dict[str, Any] = {"n_members": 1, "time_unit": "period"}
+
 
 def _gain_label(gain: float) -> str:
     return f"K={gain:g}"
@@ -41,10 +45,11 @@ class RMBILLearner(Learner):
 
     def fingerprint(self) -> dict[str, Any]:
         """The settings plus the configuration they resolve to, so that a resumed run notices a preset whose
-        content changed under the same name. ``n_members=1`` is left out, as run folders written before the
-        setting existed hold one-model fits."""
+        content changed under the same name. Settings and fields added since run folders were first written are
+        left out at the value that means what those folders hold (:data:`_LEGACY`), so the folders still resume."""
         config = make_config(self.settings["preset"], **self._overrides()).to_dict()
-        settings = {k: v for k, v in self.settings.items() if not (k == "n_members" and v == 1)}
+        config = {k: v for k, v in config.items() if _LEGACY.get(k, object()) != v}
+        settings = {k: v for k, v in self.settings.items() if _LEGACY.get(k, object()) != v}
         return dict(settings, config=config)
 
     @property
