@@ -19,7 +19,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
-import os
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -35,19 +34,15 @@ from sb3_rmbil.controller import NDIController, closed_loop_rollout, implied_act
 from sb3_rmbil.dataset import WindowDataset, check_box, split_heldout, validate_demonstrations
 from sb3_rmbil.dynamics import ActuatedNeuralODE
 from sb3_rmbil.generator import CVAEGenerator
+from sb3_rmbil.model_file import ModelFileMixin
 from sb3_rmbil.noise_injection import StateNoiseInjection
 from sb3_rmbil.normalization import Normalizer
 from sb3_rmbil.policies import RMBILPolicy
 from sb3_rmbil.presets import ARCHITECTURE_FIELDS, DYNAMICS_FIELDS, INTEGRATION_FIELDS, RMBILConfig, check_fields, make_config
-from sb3_rmbil.save_util import box_from_json, box_to_json, load_archive, save_archive
 from sb3_rmbil.training import Phase, PhaseResult, PhaseRunner, frozen, heldout_loss
 
-_FORMAT = "sb3_rmbil.RMBIL"
-#: The trained parts of a model, as saved.
-_PARTS = ("obs_normalizer", "act_normalizer", "dynamics", "controller", "generator")
 
-
-class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
+class RMBIL(ModelFileMixin, algo_base.DemonstrationAlgorithm[types.Transitions]):
     """Robust Model-Based Imitation Learning from state-action demonstrations, with the API of ``imitation``'s BC.
 
     Example:
@@ -537,105 +532,4 @@ class RMBIL(algo_base.DemonstrationAlgorithm[types.Transitions]):
         model.dynamics.load_state_dict(dynamics_from.dynamics.state_dict())
         donor_phase = next((r for r in reversed(dynamics_from.history) if r.phase == "dynamics"), None)
         model._reused_dynamics = donor_phase or PhaseResult("dynamics", 0, float("nan"), "reused", 0.0, 0)
-        return model
-
-    # ------------------------------------------------------------------ save / load
-    def save(self, path: str | os.PathLike, overwrite: bool = False) -> str:
-        """Saves everything needed to act and to keep training: hyperparameters, spaces, all weights.
-
-        Args:
-            path: Destination (``.zip`` is appended when it has no suffix).
-            overwrite: Replace an existing file; by default an existing file raises ``FileExistsError``.
-
-        Returns:
-            The path written.
-        """
-        meta, state = self.archive_parts()
-        return str(save_archive(path, _FORMAT, meta, state, overwrite))
-
-    def archive_parts(self) -> tuple[dict[str, Any], dict[str, Any]]:
-        """``(meta, state)``: the JSON description and the state dicts that :meth:`save` writes (and
-        :meth:`from_archive_parts` reads), for containers that store several models in one file."""
-        meta = {
-            "preset": self.preset,
-            "config": self.config.to_dict(),
-            "sample_period": self.sample_period,
-            "observation_space": box_to_json(self.observation_space),
-            "action_space": box_to_json(self.action_space),
-            "gain": np.asarray(self.policy.gain).tolist(),
-            "fitted_statistics": self._fitted_statistics,
-        }
-        return meta, {name: getattr(self, name).state_dict() for name in _PARTS}
-
-    @classmethod
-    def load(
-        cls,
-        path: str | os.PathLike,
-        device: str | torch.device = "auto",
-        demonstrations: Sequence[types.Trajectory] | None = None,
-        custom_logger: imit_logger.HierarchicalLogger | None = None,
-        rng: np.random.Generator | None = None,
-    ) -> RMBIL:
-        """Loads a model written by :meth:`save` without unpickling anything.
-
-        Args:
-            path: The model file.
-            device: Torch device for the networks.
-            demonstrations: Optional data to continue training on.
-            custom_logger: Logger of the loaded trainer.
-            rng: Random generator of the loaded trainer.
-
-        Raises:
-            ValueError: If the file is not an RMBIL model.
-        """
-        device = get_device(device)
-        meta, state = load_archive(path, _FORMAT, device)
-        return cls.from_archive_parts(meta, state, device, demonstrations, custom_logger, rng, source=str(path))
-
-    @classmethod
-    def from_archive_parts(
-        cls,
-        meta: dict[str, Any],
-        state: dict[str, Any],
-        device: str | torch.device = "auto",
-        demonstrations: Sequence[types.Trajectory] | None = None,
-        custom_logger: imit_logger.HierarchicalLogger | None = None,
-        rng: np.random.Generator | None = None,
-        source: str = "the model file",
-    ) -> RMBIL:
-        """The model described by :meth:`archive_parts`' ``(meta, state)``; see :meth:`load` for the arguments.
-
-        Raises:
-            ValueError: If the weights do not match the hyperparameters (``source`` names the file in the message).
-        """
-        config = dict(meta["config"])
-        model = cls(
-            observation_space=box_from_json(meta["observation_space"]),
-            action_space=box_from_json(meta["action_space"]),
-            device=get_device(device),
-            custom_logger=custom_logger,
-            rng=rng,
-            preset=meta["preset"],
-            sample_period=meta["sample_period"],
-            **{k: tuple(v) if isinstance(v, list) else v for k, v in config.items()},
-        )
-        controller = dict(state.get("controller", {}))
-        if "nu_scale" in controller:  # files of sb3_rmbil <= 0.1 stored train_gain * step_scale in one buffer
-            controller["step_scale"] = controller.pop("nu_scale") / model.config.gain
-            state = {**state, "controller": controller}
-        dynamics = state.get("dynamics", {})
-        if "output_scale" not in dynamics and model.config.time_unit == "period":  # files from before time_unit
-            state = {**state, "dynamics": {**dynamics, "output_scale": model.dynamics.output_scale.clone()}}
-        for name in _PARTS:
-            try:
-                getattr(model, name).load_state_dict(state[name])
-            except (KeyError, RuntimeError) as err:
-                raise ValueError(
-                    f"{source}: the weights of {name!r} do not match the hyperparameters in its JSON ({err}). "
-                    "The file was edited or is damaged: save the model again."
-                ) from None
-        model.policy.gain = meta["gain"]
-        model._fitted_statistics = bool(meta.get("fitted_statistics", True))
-        if demonstrations is not None:
-            model.set_demonstrations(demonstrations)
         return model

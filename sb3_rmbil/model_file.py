@@ -1,0 +1,133 @@
+"""The RMBIL model file: what :meth:`RMBIL.save` writes and :meth:`RMBIL.load` reads (a mixin of the trainer).
+
+A model file is a pickle-free archive (:mod:`sb3_rmbil.save_util`) holding the hyperparameters, the spaces, the sample
+period and the inference gain as JSON, and the normalizers and the three networks as tensors. ``archive_parts`` and
+``from_archive_parts`` give the same two halves to containers that store several models in one file
+(:class:`sb3_rmbil.ensemble.RMBILEnsemble`). Files of older versions are converted on load.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+from imitation.data import types
+from imitation.util import logger as imit_logger
+from stable_baselines3.common.utils import get_device
+
+from sb3_rmbil.save_util import box_from_json, box_to_json, load_archive, save_archive
+
+if TYPE_CHECKING:  # pragma: no cover
+    from sb3_rmbil.rmbil import RMBIL
+
+#: Format marker of an RMBIL model file.
+FORMAT = "sb3_rmbil.RMBIL"
+#: The trained parts of a model, as saved.
+PARTS = ("obs_normalizer", "act_normalizer", "dynamics", "controller", "generator")
+
+
+class ModelFileMixin:
+    """``save``, ``load``, ``archive_parts`` and ``from_archive_parts`` of :class:`~sb3_rmbil.rmbil.RMBIL`."""
+
+    def save(self, path: str | os.PathLike, overwrite: bool = False) -> str:
+        """Saves everything needed to act and to keep training: hyperparameters, spaces, all weights.
+
+        Args:
+            path: Destination (``.zip`` is appended when it has no suffix).
+            overwrite: Replace an existing file; by default an existing file raises ``FileExistsError``.
+
+        Returns:
+            The path written.
+        """
+        meta, state = self.archive_parts()
+        return str(save_archive(path, FORMAT, meta, state, overwrite))
+
+    def archive_parts(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        """``(meta, state)``: the JSON description and the state dicts that :meth:`save` writes (and
+        :meth:`from_archive_parts` reads), for containers that store several models in one file."""
+        meta = {
+            "preset": self.preset,
+            "config": self.config.to_dict(),
+            "sample_period": self.sample_period,
+            "observation_space": box_to_json(self.observation_space),
+            "action_space": box_to_json(self.action_space),
+            "gain": np.asarray(self.policy.gain).tolist(),
+            "fitted_statistics": self._fitted_statistics,
+        }
+        return meta, {name: getattr(self, name).state_dict() for name in PARTS}
+
+    @classmethod
+    def load(
+        cls,
+        path: str | os.PathLike,
+        device: str | torch.device = "auto",
+        demonstrations: Sequence[types.Trajectory] | None = None,
+        custom_logger: imit_logger.HierarchicalLogger | None = None,
+        rng: np.random.Generator | None = None,
+    ) -> RMBIL:
+        """Loads a model written by :meth:`save` without unpickling anything.
+
+        Args:
+            path: The model file.
+            device: Torch device for the networks.
+            demonstrations: Optional data to continue training on.
+            custom_logger: Logger of the loaded trainer.
+            rng: Random generator of the loaded trainer.
+
+        Raises:
+            ValueError: If the file is not an RMBIL model.
+        """
+        device = get_device(device)
+        meta, state = load_archive(path, FORMAT, device)
+        return cls.from_archive_parts(meta, state, device, demonstrations, custom_logger, rng, source=str(path))
+
+    @classmethod
+    def from_archive_parts(
+        cls,
+        meta: dict[str, Any],
+        state: dict[str, Any],
+        device: str | torch.device = "auto",
+        demonstrations: Sequence[types.Trajectory] | None = None,
+        custom_logger: imit_logger.HierarchicalLogger | None = None,
+        rng: np.random.Generator | None = None,
+        source: str = "the model file",
+    ) -> RMBIL:
+        """The model described by :meth:`archive_parts`' ``(meta, state)``; see :meth:`load` for the arguments.
+
+        Raises:
+            ValueError: If the weights do not match the hyperparameters (``source`` names the file in the message).
+        """
+        config = dict(meta["config"])
+        model = cls(
+            observation_space=box_from_json(meta["observation_space"]),
+            action_space=box_from_json(meta["action_space"]),
+            device=get_device(device),
+            custom_logger=custom_logger,
+            rng=rng,
+            preset=meta["preset"],
+            sample_period=meta["sample_period"],
+            **{k: tuple(v) if isinstance(v, list) else v for k, v in config.items()},
+        )
+        controller = dict(state.get("controller", {}))
+        if "nu_scale" in controller:  # files of sb3_rmbil <= 0.1 stored train_gain * step_scale in one buffer
+            controller["step_scale"] = controller.pop("nu_scale") / model.config.gain
+            state = {**state, "controller": controller}
+        dynamics = state.get("dynamics", {})
+        if "output_scale" not in dynamics and model.config.time_unit == "period":  # files from before time_unit
+            state = {**state, "dynamics": {**dynamics, "output_scale": model.dynamics.output_scale.clone()}}
+        for name in PARTS:
+            try:
+                getattr(model, name).load_state_dict(state[name])
+            except (KeyError, RuntimeError) as err:
+                raise ValueError(
+                    f"{source}: the weights of {name!r} do not match the hyperparameters in its JSON ({err}). "
+                    "The file was edited or is damaged: save the model again."
+                ) from None
+        model.policy.gain = meta["gain"]
+        model._fitted_statistics = bool(meta.get("fitted_statistics", True))
+        if demonstrations is not None:
+            model.set_demonstrations(demonstrations)
+        return model
