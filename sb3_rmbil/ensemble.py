@@ -148,6 +148,8 @@ class RMBILEnsemble:
             self.members.append(RMBIL(demonstrations, rng=np.random.default_rng(s), custom_logger=self.logger, **rmbil_kwargs))
             self._torch_states.append(torch.get_rng_state())
         self._policy: RMBILEnsemblePolicy | None = None
+        #: Members that the last :meth:`learn` loaded from its ``checkpoint_dir`` instead of training them.
+        self.resumed: list[int] = []
 
     @classmethod
     def from_members(cls, members: Sequence[RMBIL], seeds: Sequence[int] | None = None) -> RMBILEnsemble:
@@ -173,6 +175,7 @@ class RMBILEnsemble:
         ensemble.logger = members[0].logger
         ensemble._demonstrations = None
         ensemble._torch_states = None
+        ensemble.resumed = []
         ensemble.members = members
         ensemble._policy = None
         return ensemble
@@ -204,10 +207,12 @@ class RMBILEnsemble:
             **epochs: Epoch caps, as for :meth:`sb3_rmbil.rmbil.RMBIL.learn`.
         """
         folder = None if checkpoint_dir is None else Path(checkpoint_dir)
+        self.resumed = []
         for m, (member, seed) in enumerate(zip(self.members, self.seeds, strict=True)):
             path = None if folder is None else folder / f"member{m}_seed{seed}.zip"
             if path is not None and path.exists():
                 self.members[m] = self._resume(member, path)
+                self.resumed.append(m)
                 continue
             if self._torch_states is not None:
                 torch.set_rng_state(self._torch_states[m])

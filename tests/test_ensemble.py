@@ -100,6 +100,7 @@ def test_checkpoint_dir_saves_each_member_and_resumes(tmp_path, demos, spaces) -
     resumed = RMBILEnsemble(demos, n_members=2, seeds=[0, 7], custom_logger=logger, **spaces, **FAST)
     resumed.learn(progress_bar=False, checkpoint_dir=tmp_path)
     assert resumed.members[0].history == [] and len(resumed.members[1].history) == 4  # loaded, trained
+    assert resumed.resumed == [0]
     obs = _obs(demos)
     np.testing.assert_array_equal(
         resumed.policy.predict(obs, deterministic=True)[0], first.policy.predict(obs, deterministic=True)[0]

@@ -85,7 +85,8 @@ def ensure_fit(config: HarnessConfig, env_id: str, method: str, n_demos: int, se
     """Loads a finished fit, or fits, saves and commits it.
 
     The fit is written into a temporary folder and renamed into place once ``fit.json`` is in it, so an interrupted
-    fit leaves no finished-looking folder.
+    fit leaves no finished-looking folder. Its ``.<cell>.work`` folder (``Learner.work_dir``) survives an interruption
+    and is removed once the fit is in place: a learner keeps finished parts there (RMBIL's ensemble members).
 
     A learner with a companion method (:meth:`benchmarks.methods.Learner.companion`, e.g. MBIL reusing RMBIL's
     Neural ODE) gets that method's fit of the same cell first, loaded or fitted here.
@@ -110,6 +111,7 @@ def ensure_fit(config: HarnessConfig, env_id: str, method: str, n_demos: int, se
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
+    learner.work_dir = final.with_name(f".{final.name}.work")  # kept if the fit is interrupted, removed once done
     try:
         info = learner.fit(trajs, env_id, seed, log_dir=tmp / "log", progress_bar=config.progress)
         learner.save(tmp)
@@ -125,6 +127,7 @@ def ensure_fit(config: HarnessConfig, env_id: str, method: str, n_demos: int, se
             warnings.warn(f"{final} was fitted meanwhile by another process; using that fit.", stacklevel=2)
             return _load_fit(final, env_id, method)
         os.rename(tmp, final)
+        shutil.rmtree(learner.work_dir, ignore_errors=True)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

@@ -51,6 +51,9 @@ class Learner(abc.ABC):
         self.settings: dict[str, Any] = _jsonable({**copy.deepcopy(self.defaults), **settings})
         self._policy: BasePolicy | None = None
         self.info: dict[str, Any] = {}
+        #: A folder that outlives an interrupted fit of this cell (the harness sets it), where a method may keep the
+        #: parts it finished (RMBIL's ensemble members) so that the next try resumes from them; None: no such folder.
+        self.work_dir: Path | None = None
 
     @property
     def policy(self) -> BasePolicy:

@@ -91,6 +91,7 @@ class RMBILLearner(Learner):
         info: dict[str, Any] = dict(sample_period=self.model.sample_period, rmbil_config=self.model.config.to_dict())
         if isinstance(self.model, RMBILEnsemble):
             info["member_seeds"] = self.model.seeds
+            info["resumed_members"] = self.model.resumed  # loaded from work_dir: their phases are not listed
             info["phases"] = [dict(dataclasses.asdict(r), member=m) for m, h in enumerate(self.model.history) for r in h]
         else:
             info["phases"] = [dataclasses.asdict(r) for r in self.model.history]
@@ -98,9 +99,16 @@ class RMBILLearner(Learner):
 
     def _fit(self, demos, env_id, seed, *, logger, progress_bar) -> dict[str, Any]:
         self.model = self._make_model(demos, env_id, seed, logger)
-        self.model.learn(progress_bar=progress_bar)
+        self._learn(progress_bar)
         self._policy = self.model.policy
         return self._fit_info()
+
+    def _learn(self, progress_bar: bool) -> None:
+        """``model.learn()``; an ensemble keeps each finished member in :attr:`work_dir`, and resumes from it."""
+        if isinstance(self.model, RMBILEnsemble):
+            self.model.learn(progress_bar=progress_bar, checkpoint_dir=self.work_dir)
+        else:
+            self.model.learn(progress_bar=progress_bar)
 
     def _gains(self) -> list[float]:
         gains = self.settings["eval_gains"]
@@ -208,7 +216,7 @@ class MBILLearner(RMBILLearner):
                 f"mbil cannot reuse the Neural ODE of the rmbil fit in {directory}: {err} Give both methods the same "
                 "RMBIL configuration and cell, or set reuse_dynamics=False for mbil."
             ) from None
-        self.model.learn(progress_bar=progress_bar)  # phase 1 is recorded as "reused"
+        self._learn(progress_bar)  # phase 1 is recorded as "reused"
         self._policy = self.model.policy
         donor_phases = [p for p in donor_info["phases"] if p["phase"] == "dynamics"]  # one per member
         return dict(

@@ -357,6 +357,32 @@ def test_an_rmbil_ensemble_cell_fits_its_members_and_mbil_shares_their_neural_od
     assert "n_members" not in single.fingerprint() and config.learner("rmbil").fingerprint()["n_members"] == 2
 
 
+def test_an_interrupted_ensemble_cell_resumes_from_its_finished_members(tmp_path: Path, monkeypatch) -> None:
+    from sb3_rmbil.rmbil import RMBIL
+
+    settings = {"rmbil": dict(overrides=TINY_RMBIL, eval_gains=[0.1], n_members=2)}
+    config = _config(tmp_path / "run", method_settings=settings)
+    final = cells.fit_dir(config, "Hopper-v4", "rmbil", 1, 0)
+    work = final.with_name(f".{final.name}.work")
+    learn, calls = RMBIL.learn, []
+
+    def interrupted(self, *args, **kwargs):  # noqa: ANN001, ANN202
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return learn(self, *args, **kwargs)
+
+    monkeypatch.setattr(RMBIL, "learn", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        cells.ensure_fit(config, "Hopper-v4", "rmbil", 1, 0)
+    assert not final.exists() and [p.name for p in work.iterdir()] == ["member0_seed0.zip"]
+    monkeypatch.setattr(RMBIL, "learn", learn)
+    learner, info = cells.ensure_fit(config, "Hopper-v4", "rmbil", 1, 0)
+    assert [p["member"] for p in info["phases"]] == [1] * 4  # member 0 was loaded, member 1 trained
+    assert info["resumed_members"] == [0] and learner.model.resumed == [0]
+    assert (final / "fit.json").is_file() and not work.exists()
+
+
 def test_mbil_refuses_an_rmbil_cell_with_other_members(tmp_path: Path) -> None:
     settings = {"rmbil": dict(overrides=TINY_RMBIL, eval_gains=[0.1], n_members=2), "mbil": dict(overrides=TINY_RMBIL)}
     config = _config(tmp_path / "run", method_settings=settings)
