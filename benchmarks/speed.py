@@ -163,17 +163,23 @@ def predict_latency(repeats: int = 2000) -> dict[str, float]:
     return out
 
 
-def fit_times(preset: str, n_demos: int, episodes: int, quick: bool = False) -> dict[str, float]:
-    """Fit times and returns of the harness BC and of RMBIL on Hopper-v4 and on the 2-state pendulum (see above)."""
+def fit_times(
+    preset: str, n_demos: int, episodes: int, quick: bool = False, bc_members: int = 1, rmbil_members: int = 1
+) -> dict[str, float]:
+    """Fit times and returns of the harness BC and of RMBIL on Hopper-v4 and on the 2-state pendulum (see above).
+
+    ``bc_members`` BC policies (the harness's ensemble has 5) and ``rmbil_members`` RMBIL fits (an
+    ``RMBILEnsemble``; member ``m`` has seed ``m * MEMBER_SEED_STRIDE``) are fitted and timed as one each."""
     from benchmarks import pendulum
     from benchmarks.harness.cells import demo_indices, load_demos, n_shipped
     from benchmarks.methods.bc import BC_DEFAULTS, train_bc
     from benchmarks.methods.evaluation import evaluate_returns
-    from benchmarks.seeds import DEMOS_EVAL_SEED, eval_seed
+    from benchmarks.seeds import DEMOS_EVAL_SEED, MEMBER_SEED_STRIDE, eval_seed
+    from sb3_rmbil import RMBILEnsemble
     from sb3_rmbil import demos as shipped
 
     # One BC policy: the harness's ensemble trains n_members of them one after the other, so it costs n_members times.
-    bc_settings = dict(BC_DEFAULTS, n_members=1, **(dict(n_epochs=2) if quick else {}))
+    bc_settings = dict(BC_DEFAULTS, n_members=bc_members, **(dict(n_epochs=2) if quick else {}))
     rmbil_settings = dict(preset="tiny") if quick else dict(preset=preset)
     out: dict[str, float] = {}
     env = gym.make("Hopper-v4")
@@ -196,19 +202,18 @@ def fit_times(preset: str, n_demos: int, episodes: int, quick: bool = False) -> 
         bc_policy = train_bc(trajs, obs_space, act_space, 0, bc_settings, progress_bar=False).policy
         out[f"{task}_bc_fit_s"] = time.perf_counter() - start
         start = time.perf_counter()
-        model = RMBIL(
-            trajs,
-            observation_space=obs_space,
-            action_space=act_space,
-            sample_period=dt,
-            rng=np.random.default_rng(0),
-            device="cpu",
-            **rmbil_settings,
-        ).learn(progress_bar=False)
+        kwargs = dict(observation_space=obs_space, action_space=act_space, sample_period=dt, device="cpu", **rmbil_settings)
+        if rmbil_members == 1:
+            model = RMBIL(trajs, rng=np.random.default_rng(0), **kwargs).learn(progress_bar=False)
+            history = model.history
+        else:
+            seeds = [m * MEMBER_SEED_STRIDE for m in range(rmbil_members)]
+            model = RMBILEnsemble(trajs, n_members=rmbil_members, seeds=seeds, **kwargs).learn(progress_bar=False)
+            history = model.members[0].history
         out[f"{task}_rmbil_fit_s"] = time.perf_counter() - start
         out[f"{task}_ratio"] = out[f"{task}_rmbil_fit_s"] / out[f"{task}_bc_fit_s"]
-        out[f"{task}_rmbil_phases"] = {
-            r.phase: dict(epochs=r.epochs, status=r.status, seconds=r.seconds) for r in model.history
+        out[f"{task}_rmbil_phases"] = {  # member 0's, for an ensemble
+            r.phase: dict(epochs=r.epochs, status=r.status, seconds=r.seconds) for r in history
         }
         for name, policy in (("bc", bc_policy), ("rmbil", model.policy)):
             if task == "pendulum":
@@ -227,6 +232,8 @@ def main_fit(argv: list[str]) -> None:
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--bc-members", type=int, default=1, help="BC policies fitted (the harness's BC has 5)")
+    parser.add_argument("--rmbil-members", type=int, default=1, help="RMBIL fits (an RMBILEnsemble when > 1)")
     parser.add_argument("--json", help="also write the results to this file (never overwritten)")
     args = parser.parse_args(argv)
     if args.json and Path(args.json).exists():
@@ -236,14 +243,21 @@ def main_fit(argv: list[str]) -> None:
     phases = time_phases("tiny" if args.quick else args.preset, 2 if args.quick else 5)
     trained = {k: v for k, v in phases.items() if k != "generator"}
     n_demos = 2 if args.quick else args.demos
-    report = fit_times(args.preset, n_demos, 2 if args.quick else args.episodes, args.quick)
+    report = fit_times(
+        args.preset, n_demos, 2 if args.quick else args.episodes, args.quick, args.bc_members, args.rmbil_members
+    )
     report.update(
-        threads=args.threads, matmul_peak_gflops=peak, step_share_of_peak={k: v["gflops"] / peak for k, v in trained.items()}
+        threads=args.threads,
+        matmul_peak_gflops=peak,
+        step_share_of_peak={k: v["gflops"] / peak for k, v in trained.items()},
+        bc_members=args.bc_members,
+        rmbil_members=args.rmbil_members,
     )
     print(f"{args.threads} threads, fp32 matmul peak {peak:.0f} GFLOP/s, preset {args.preset!r}")
+    bc, rmbil = f"BC ({args.bc_members} policies)", f"RMBIL ({args.rmbil_members} fits)"
     for task, label in (("hopper", f"Hopper-v4, {n_demos} demos"), ("pendulum", "2-state pendulum")):
         print(
-            f"{label}: BC fit {report[f'{task}_bc_fit_s']:.0f} s, RMBIL fit {report[f'{task}_rmbil_fit_s']:.0f} s, "
+            f"{label}: {bc} fit {report[f'{task}_bc_fit_s']:.0f} s, {rmbil} fit {report[f'{task}_rmbil_fit_s']:.0f} s, "
             f"ratio {report[f'{task}_ratio']:.2f}; normalized return BC {report[f'{task}_bc_normalized']:.3f}, "
             f"RMBIL {report[f'{task}_rmbil_normalized']:.3f}"
         )
