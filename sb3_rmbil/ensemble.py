@@ -187,11 +187,13 @@ class RMBILEnsemble:
         """Member ``m`` starts from the Neural ODE of ``dynamics_from``'s member ``m``, with its seed
         (:meth:`sb3_rmbil.rmbil.RMBIL.from_parts`, which checks that the phase-1 settings agree): an MBIL ensemble
         that shares an RMBIL ensemble's models."""
-        members = [
-            RMBIL.from_parts(demonstrations, dynamics_from=donor, rng=np.random.default_rng(s), **rmbil_kwargs)
-            for donor, s in zip(dynamics_from.members, dynamics_from.seeds, strict=True)
-        ]
-        return cls.from_members(members, dynamics_from.seeds)
+        members, states = [], []
+        for donor, s in zip(dynamics_from.members, dynamics_from.seeds, strict=True):
+            members.append(RMBIL.from_parts(demonstrations, dynamics_from=donor, rng=np.random.default_rng(s), **rmbil_kwargs))
+            states.append(torch.get_rng_state())  # as in __init__: each member then trains as it would alone
+        ensemble = cls.from_members(members, dynamics_from.seeds)
+        ensemble._demonstrations, ensemble._torch_states = list(demonstrations), states
+        return ensemble
 
     # ------------------------------------------------------------------ training
     def learn(

@@ -138,3 +138,14 @@ def test_seeds_from_rng_are_reproducible(demos) -> None:
     a = RMBILEnsemble(demos, n_members=3, rng=np.random.default_rng(5), **FAST)
     b = RMBILEnsemble(demos, n_members=3, rng=np.random.default_rng(5), **FAST)
     assert a.seeds == b.seeds and len(set(a.seeds)) == 3
+
+
+def test_an_mbil_ensemble_member_is_the_plain_from_parts_fit(demos, fitted) -> None:
+    overrides = {**FAST, "sigma_x": 0.0}
+    ensemble = RMBILEnsemble.from_parts(demos, dynamics_from=fitted, **overrides).learn(progress_bar=False)
+    alone = RMBIL.from_parts(demos, dynamics_from=fitted.members[1], rng=np.random.default_rng(7), **overrides)
+    alone.learn(progress_bar=False)
+    obs = _obs(demos)
+    np.testing.assert_array_equal(
+        ensemble.members[1].policy.predict(obs, deterministic=True)[0], alone.policy.predict(obs, deterministic=True)[0]
+    )
