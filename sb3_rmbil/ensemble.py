@@ -1,11 +1,10 @@
 """Several independent RMBIL fits that act with their mean action (beyond the paper: the reliability of a fit).
 
-Why: one RMBIL fit can fail on its training seed with nothing in its losses to show it. On Hopper with all 50
-demonstrations and the ``"fast"`` preset, seeds 0, 1 and 2 reached 0.99, 0.98 and 0.17 normalized, and their
-held-out action error, open-loop error, implied action error and in-model rollouts were alike (``docs/results.md``,
-"Why a seed fails"). The failing fit's policy leaves the demonstrated states after about 90 real steps, where every
-Neural ODE of the three seeds predicts poorly; inside any of the three models it stays on the data. The mean action
-of the three fits reached 0.99 on the same tuning episodes. An ensemble is what made the harness BC dependable too.
+Why: one RMBIL fit can fail on its training seed with nothing in its losses to show it (``docs/results.md``, "Why
+an RMBIL seed fails"). Averaging fits removes a failing member only when most members are good. On Hopper with 50
+demonstrations and the ``"fast"`` preset, the three harness fits (0.99 / 0.98 / 0.17 normalized) averaged to 0.98. In
+the harness's own 3-member ensembles, though, 5 of 9 fits scored below 0.9 alone and the ensembles reached 0.98 /
+0.92 / 0.36 (``benchmarks/results/hopper_ensemble``). So an ensemble is a tool here, and no default uses it.
 
 Each member is a whole :class:`~sb3_rmbil.rmbil.RMBIL` (its own Neural ODE, controller and generator) trained on the
 same demonstrations with its own seed. At inference each member's action is clipped to the action space, as its

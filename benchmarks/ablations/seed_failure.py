@@ -12,6 +12,9 @@ For the one-model RMBIL fits of one env and number of demonstrations in a harnes
   demonstrations, and the fit's own 10-step open-loop error along its real trajectory, early and late;
 * **ensembles**: the mean clipped action of all fits and of every pair (``sb3_rmbil.RMBILEnsemble.from_members``).
 
+With ``--members``, the run's ``rmbil`` fits are ensembles (``--set rmbil.n_members=N``): it rates each member alone
+and the ensemble on the tuning stream (``ensemble_members_<env>_n<demos>.md``).
+
 Returns are on the tuning stream (:data:`benchmarks.seeds.TUNE_EVAL_SEED`), never the harness's evaluation stream;
 the fits' harness returns are read from the run's cells. Run::
 
@@ -153,6 +156,40 @@ def analyse(run: Path, env_id: str, n_demos: int, episodes: int = 20, real_episo
     return dict(env_id=env_id, n_demos=n_demos, run=str(run), fits=rows, tuning_stream_single=singles, ensembles=ensembles)
 
 
+def ensemble_members(run: Path, env_id: str, n_demos: int, episodes: int = 20) -> dict:
+    """Each member of the ``rmbil`` ensemble fits ``n<n_demos>_s*`` of ``run``, and the ensemble, on the tuning stream."""
+    fit_root = run / "fits" / env_tag(env_id) / "rmbil"
+    cells = sorted(p.name for p in fit_root.iterdir() if p.name.startswith(f"n{n_demos}_s") and (p / "fit.json").exists())
+    if not cells:
+        raise SystemExit(f"no finished rmbil fits n{n_demos}_s* under {fit_root}")
+    out = {}
+    for name in cells:
+        ensemble = RMBILEnsemble.load(fit_root / name / "rmbil.zip", device="cpu")
+        members = {}
+        for seed, member in zip(ensemble.seeds, ensemble.members, strict=True):
+            returns, _ = evaluate_returns(member.policy, env_id, episodes, TUNE_EVAL_SEED)
+            members[str(seed)] = _normalized_mean(env_id, returns)
+        returns, _ = evaluate_returns(ensemble.policy, env_id, episodes, TUNE_EVAL_SEED)
+        out[name] = dict(members=members, ensemble=_normalized_mean(env_id, returns))
+    return dict(env_id=env_id, n_demos=n_demos, run=str(run), cells=out)
+
+
+def members_to_markdown(result: dict) -> str:
+    """:func:`ensemble_members` as a Markdown table."""
+    lines = [
+        f"# Members of the RMBIL ensembles: {result['env_id']}, {result['n_demos']} demonstrations (`{result['run']}`)",
+        "",
+        "Normalized return on the tuning stream (20 episodes), each member alone and the ensemble.",
+        "",
+        "| cell | members (seed: return) | ensemble |",
+        "|---|---|---|",
+    ]
+    for name, row in result["cells"].items():
+        members = ", ".join(f"{seed}: {value:.3f}" for seed, value in row["members"].items())
+        lines.append(f"| {name} | {members} | {row['ensemble']:.3f} |")
+    return "\n".join(lines) + "\n"
+
+
 def to_markdown(result: dict) -> str:
     """The result as two Markdown tables."""
     lines = [
@@ -184,18 +221,24 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--demos", type=int, default=50)
     p.add_argument("--episodes", type=int, default=20, help="tuning-stream episodes per policy")
     p.add_argument("--out", type=Path, default=None, help="output folder (default: the run folder)")
+    p.add_argument("--members", action="store_true", help="the run's rmbil fits are ensembles: rate each member")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     out = args.out or args.run
-    stem = out / f"seed_failure_{env_tag(args.env)}_n{args.demos}"
+    stem = out / f"{'ensemble_members' if args.members else 'seed_failure'}_{env_tag(args.env)}_n{args.demos}"
     for suffix in (".json", ".md"):
         if stem.with_suffix(suffix).exists():
             raise SystemExit(f"{stem.with_suffix(suffix)} exists; remove it or pass another --out.")
-    result = analyse(args.run, args.env, args.demos, args.episodes)
+    if args.members:
+        result = ensemble_members(args.run, args.env, args.demos, args.episodes)
+        table = members_to_markdown(result)
+    else:
+        result = analyse(args.run, args.env, args.demos, args.episodes)
+        table = to_markdown(result)
     out.mkdir(parents=True, exist_ok=True)
     stem.with_suffix(".json").write_text(json.dumps(result, indent=1))
-    stem.with_suffix(".md").write_text(to_markdown(result))
-    print(to_markdown(result))
+    stem.with_suffix(".md").write_text(table)
+    print(table)
 
 
 if __name__ == "__main__":

@@ -62,3 +62,22 @@ def test_cli_refuses_to_overwrite(tiny_run: Path, tmp_path: Path) -> None:
     with pytest.raises(SystemExit, match="no finished rmbil fits"):
         seed_failure.analyse(tiny_run, "Hopper-v4", 7)
     json.dumps(seed_failure.analyse(tiny_run, "Hopper-v4", 1, episodes=1, real_episodes=1, steps=3))  # JSON-able
+
+
+def test_members_mode_rates_each_member_of_ensemble_fits(tmp_path_factory) -> None:
+    run_dir = tmp_path_factory.mktemp("members") / "run"
+    config = hconfig.HarnessConfig(
+        run_dir=run_dir,
+        method_settings={"rmbil": dict(overrides=TINY_RMBIL, eval_gains=[0.1], n_members=2)},
+        eval_episodes=1,
+        max_demo_steps=50,
+        eval_envs=1,
+        progress=False,
+    )
+    experiments.run_experiments(config, ["demos"], ["Hopper-v4"], ["rmbil"], [1], [0], [1])
+    seed_failure.main(["--run", str(run_dir), "--demos", "1", "--members", "--episodes", "1"])
+    result = json.loads((run_dir / "ensemble_members_Hopper-v4_n1.json").read_text())
+    from benchmarks.seeds import MEMBER_SEED_STRIDE
+
+    assert list(result["cells"]["n1_s0"]["members"]) == ["0", str(MEMBER_SEED_STRIDE)]
+    assert "| n1_s0 |" in (run_dir / "ensemble_members_Hopper-v4_n1.md").read_text()
