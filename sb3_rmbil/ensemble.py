@@ -24,11 +24,10 @@ import numpy as np
 import torch
 from imitation.data import types
 from imitation.util import logger as imit_logger
-from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.utils import get_device
 from torch import nn
 
-from sb3_rmbil.policies import RMBILPolicy
+from sb3_rmbil.policies import FiniteObservationPolicy, RMBILPolicy
 from sb3_rmbil.presets import RMBILConfig
 from sb3_rmbil.rmbil import RMBIL
 from sb3_rmbil.save_util import load_archive, save_archive
@@ -37,7 +36,7 @@ from sb3_rmbil.training import PhaseResult
 _FORMAT = "sb3_rmbil.RMBILEnsemble"
 
 
-class RMBILEnsemblePolicy(BasePolicy):
+class RMBILEnsemblePolicy(FiniteObservationPolicy):
     """The mean of the clipped actions of several :class:`~sb3_rmbil.policies.RMBILPolicy` (an SB3 policy).
 
     Args:
@@ -69,18 +68,6 @@ class RMBILEnsemblePolicy(BasePolicy):
     def gain(self, value: float | Sequence[float]) -> None:
         for member in self.members:
             member.gain = value
-
-    def predict(
-        self,
-        observation: np.ndarray | dict[str, np.ndarray],
-        state: tuple[np.ndarray, ...] | None = None,
-        episode_start: np.ndarray | None = None,
-        deterministic: bool = False,
-    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
-        """SB3's ``predict``; raises ``ValueError`` for an observation with NaN or inf."""
-        if not np.all(np.isfinite(observation)):
-            raise ValueError("The observation holds NaN or inf; RMBIL's policy would return NaN actions.")
-        return super().predict(observation, state, episode_start, deterministic)
 
     def _predict(self, observation: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
         actions = torch.stack([m._predict(observation, deterministic) for m in self.members])

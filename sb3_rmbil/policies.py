@@ -35,7 +35,23 @@ def check_gain(gain: float | Sequence[float] | np.ndarray, state_dim: int) -> to
     return g
 
 
-class RMBILPolicy(BasePolicy):
+class FiniteObservationPolicy(BasePolicy):
+    """An SB3 ``BasePolicy`` whose ``predict`` refuses observations with NaN or inf (they would give NaN actions)."""
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """SB3's ``predict``; raises ``ValueError`` for an observation with NaN or inf."""
+        if not np.all(np.isfinite(observation)):
+            raise ValueError("The observation holds NaN or inf; RMBIL's policy would return NaN actions.")
+        return super().predict(observation, state, episode_start, deterministic)
+
+
+class RMBILPolicy(FiniteObservationPolicy):
     """An SB3 policy running the RMBIL inference pipeline on raw observations.
 
     It works with ``imitation.data.rollout.rollout``, SB3's ``evaluate_policy`` and ``predict(obs, state,
@@ -82,18 +98,6 @@ class RMBILPolicy(BasePolicy):
         """The generator's proposed next state ``x_r``, in raw units."""
         x = self.obs_normalizer(observation.float())
         return self.obs_normalizer.inverse(self.generator.reference(x, deterministic))
-
-    def predict(
-        self,
-        observation: np.ndarray | dict[str, np.ndarray],
-        state: tuple[np.ndarray, ...] | None = None,
-        episode_start: np.ndarray | None = None,
-        deterministic: bool = False,
-    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
-        """SB3's ``predict``; raises ``ValueError`` for an observation with NaN or inf (it would give NaN actions)."""
-        if not np.all(np.isfinite(observation)):
-            raise ValueError("The observation holds NaN or inf; RMBIL's policy would return NaN actions.")
-        return super().predict(observation, state, episode_start, deterministic)
 
     def _predict(self, observation: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
         x = self.obs_normalizer(observation.float())

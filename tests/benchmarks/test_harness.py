@@ -14,6 +14,7 @@ from benchmarks.harness import cells, storage
 from benchmarks.harness import config as hconfig
 from benchmarks.harness.presets import HARNESS_PRESETS
 from benchmarks.methods import dart
+from tests.harness_settings import TINY_RMBIL
 
 #: A BC fit of a few batches on one truncated demonstration: seconds.
 TINY_BC = {"bc": dict(n_batches=5, log_interval=1)}
@@ -267,17 +268,6 @@ def test_mbil_is_rmbil_without_noise_and_with_the_same_controller_epochs() -> No
 
 
 #: RMBIL/MBIL settings of a fit of seconds: small networks, one epoch per phase.
-TINY_RMBIL = dict(
-    dynamics_hidden=(16,),
-    controller_hidden=(16,),
-    generator_hidden=(16,),
-    dynamics_epochs=1,
-    controller_epochs=1,
-    robust_epochs=1,
-    generator_epochs=1,
-    windows_per_epoch=64,
-    batch_size=32,
-)
 
 
 def _tiny_rmbil_run(run_dir: Path, mbil_overrides: dict | None = None) -> hconfig.HarnessConfig:

@@ -10,18 +10,7 @@ import pytest
 from benchmarks import experiments
 from benchmarks.ablations import seed_failure
 from benchmarks.harness import config as hconfig
-
-TINY_RMBIL = dict(
-    dynamics_hidden=(16,),
-    controller_hidden=(16,),
-    generator_hidden=(16,),
-    dynamics_epochs=1,
-    controller_epochs=1,
-    robust_epochs=1,
-    generator_epochs=1,
-    windows_per_epoch=64,
-    batch_size=32,
-)
+from tests.harness_settings import TINY_RMBIL
 
 
 @pytest.fixture(scope="module")
