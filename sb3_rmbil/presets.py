@@ -1,8 +1,8 @@
 """Hyperparameters of RMBIL as data: :class:`RMBILConfig` and the named presets of :data:`PRESETS`.
 
 ``"paper"`` is Table 3 of the appendix; ``"default"`` is sized for a 2-core CPU by measurement (see the README for
-how and why it differs); ``"fast"`` is that default at about half the cost, which scored lower on Hopper (see its
-comment); ``"tiny"`` is for tests and smoke runs. Any field can be overridden by keyword in
+how and why it differs); ``"fast"`` is that default at about half the cost (Euler, tolerances in units of a
+demonstrated step; see its comment); ``"tiny"`` is for tests and smoke runs. Any field can be overridden by keyword in
 :class:`~sb3_rmbil.rmbil.RMBIL`.
 """
 
@@ -311,15 +311,14 @@ PRESETS: Registry[dict[str, Any]] = Registry(
         # Sized for 2 CPU cores by measurement on Hopper-v4 (README, "Making RMBIL imitate on Hopper"): a 256-wide RK4
         # model, epochs of a fixed 20480 windows, and the auxiliary action-consistency term (beyond the paper).
         "default": dict(_DEFAULT),
-        # The default made about twice as fast (the speed issue, #14; docs/results.md, "Speed"): Euler at the sample
-        # period (the Neural ODE's multi-step error equals RK4's there, at a quarter of the cost), phases that stop at
-        # 1 % of a demonstrated step's variance or when the loss on the held-out tenth of every demonstration stops
-        # improving. Not the default: on the harness's Hopper seeds it scored lower (benchmarks/results/hopper_fast).
+        # The default made about twice as fast (the speed issue, #14; docs/results.md, "Whole fits beside BC"): Euler at
+        # the sample period (the Neural ODE's multi-step error equals RK4's there, at a quarter of the cost) and phases
+        # that stop at 1 % of a demonstrated step's variance. Every demonstration is trained on whole: holding out the
+        # last tenth of each (validation_fraction=0.1, best-epoch restore) made 3 of 6 Hopper fits fail where none
+        # fails without it (benchmarks/results/hopper_fast_noval).
         "fast": dict(
             _DEFAULT,
             solver="euler",
-            validation_fraction=0.1,
-            patience=5,
             tol_unit="step",
             dynamics_tol=0.01,
             controller_tol=0.01,
