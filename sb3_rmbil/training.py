@@ -143,24 +143,28 @@ class PhaseRunner:
             picks = self._picks(cfg, len(phase.indices), phase.indices.device)
             if phase.on_epoch is not None:
                 phase.on_epoch(epoch)
-            total, count, bad = 0.0, 0, None
+            # Sums and finiteness stay on the device, read once per epoch: no host sync per batch on a GPU. A batch
+            # whose loss or gradient is not finite poisons the rest of its epoch, which is then thrown away whole.
+            total = torch.zeros((), dtype=torch.float64, device=phase.indices.device)
+            loss_ok = torch.ones((), dtype=torch.bool, device=phase.indices.device)
+            grad_ok = torch.ones_like(loss_ok)
+            count, bad = 0, None
             for batch in phase.indices[picks].split(cfg.batch_size):
                 loss = phase.loss_fn(batch)
-                if not torch.isfinite(loss):
-                    bad = f"the {phase.name} loss became {loss.item()} in epoch {epoch}"
-                    break
+                loss_ok &= torch.isfinite(loss)
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 if cfg.max_grad_norm is not None:
-                    norm = torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
-                    if not torch.isfinite(norm):
-                        bad = f"the {phase.name} gradients became non-finite in epoch {epoch}"
-                        break
+                    grad_ok &= torch.isfinite(torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm))
                 optimizer.step()
-                total += loss.item() * len(batch)
+                total += loss.detach().double() * len(batch)
                 count += len(batch)
                 batches += 1
-            epoch_loss = total / max(count, 1)
+            if not loss_ok:
+                bad = f"the {phase.name} loss became non-finite in epoch {epoch}"
+            elif not grad_ok:
+                bad = f"the {phase.name} gradients became non-finite in epoch {epoch}"
+            epoch_loss = total.item() / max(count, 1)
             if bad is None and first_loss is not None and epoch_loss > DIVERGENCE_FACTOR * first_loss:
                 bad = f"the {phase.name} loss diverged to {epoch_loss:.3g} (first epoch {first_loss:.3g}) in epoch {epoch}"
             if bad is not None:

@@ -3,13 +3,15 @@ frozen dynamics in the controller phases, the action-consistency term, windows i
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import pytest
 import torch
 from imitation.data import types
 from imitation.util import logger as imit_logger
 
-from sb3_rmbil import RMBIL
+from sb3_rmbil import RMBIL, training
 from sb3_rmbil.dataset import WindowDataset
 from sb3_rmbil.normalization import Normalizer
 from sb3_rmbil.presets import make_config
@@ -55,6 +57,51 @@ def test_divergence_restores_the_last_good_weights() -> None:
     with pytest.warns(RuntimeWarning, match="restored"):
         result = _run(Phase("toy", layer, 0.1, 10, 0.0, torch.arange(64), loss))
     assert result.status == "diverged" and result.epochs == 2 and torch.isfinite(layer.weight).all()
+
+
+class _InfiniteGradient(torch.autograd.Function):
+    """The identity, with an infinite gradient: a finite loss whose gradient is not."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor) -> torch.Tensor:
+        return x.clone()
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:
+        return grad * float("inf")
+
+
+def test_non_finite_gradients_stop_the_phase() -> None:
+    layer = torch.nn.Linear(1, 1, bias=False)
+    calls = {"n": 0}
+
+    def loss(idx: torch.Tensor) -> torch.Tensor:
+        calls["n"] += 1
+        square = (layer.weight**2).sum()
+        return square if calls["n"] == 1 else _InfiniteGradient.apply(square)
+
+    with pytest.warns(RuntimeWarning, match="gradients became non-finite in epoch 1"):
+        result = _run(Phase("toy", layer, 0.1, 10, 0.0, torch.arange(64), loss), max_grad_norm=1.0)
+    assert result.status == "diverged" and result.epochs == 1 and torch.isfinite(layer.weight).all()
+
+
+def test_the_batch_loop_reads_nothing_back_per_batch(monkeypatch) -> None:
+    """The loop reads its losses and finiteness flags once per epoch, not per batch: a GPU fit has no host sync per
+    batch of its own (the optimizer's step counters live on the host)."""
+    reads = {"n": 0}
+    for name in ("item", "__bool__", "__float__"):
+        original = getattr(torch.Tensor, name)
+
+        def counted(self, *args, _original=original):
+            if sys._getframe(1).f_code.co_filename == training.__file__:
+                reads["n"] += 1
+            return _original(self, *args)
+
+        monkeypatch.setattr(torch.Tensor, name, counted)
+    phase, _ = _quadratic_phase(n_epochs=3, tol=0.0)
+    config = make_config("tiny", batch_size=4, max_grad_norm=1.0)  # 16 batches an epoch
+    PhaseRunner(torch.Generator().manual_seed(0)).run(phase, config, imit_logger.configure(format_strs=[]), False)
+    assert 0 < reads["n"] <= 3 * 3
 
 
 @pytest.fixture(scope="module")
