@@ -7,7 +7,7 @@ Examples::
     python -m benchmarks.run --env Hopper-v4 --experiment dynamics --seeds 3 --name my_hopper
     python -m benchmarks.run --quick --out-root /tmp/bench        # every method and experiment, tiny budgets (CI)
     python -m benchmarks.run --env Hopper-v4 --seeds 3 --name my_hopper --executor ray --workers 8   # cells as Ray tasks
-    python -m benchmarks.run --methods bc,rmbil --set bc.n_members=1 --set rmbil.preset=fast --name my_variant
+    python -m benchmarks.run --methods bc,rmbil --set bc.n_members=1 --set rmbil.preset=rk4 --name my_variant
 
 Results go to ``<out-root>/<name>/`` (default ``benchmarks/results/``). Re-running with the same ``--name`` resumes:
 finished cells are skipped and never rewritten, and a run refuses settings other than those it started with. The

@@ -1,10 +1,11 @@
 """Several independent RMBIL fits that act with their mean action (beyond the paper: the reliability of a fit).
 
 Why: one RMBIL fit can fail on its training seed with nothing in its losses to show it (``docs/results.md``, "Why
-an RMBIL seed fails"). Averaging fits removes a failing member only when most members are good. On Hopper with 50
-demonstrations and the ``"fast"`` preset, the three harness fits (0.99 / 0.98 / 0.17 normalized) averaged to 0.98. In
-the harness's own 3-member ensembles, though, 5 of 9 fits scored below 0.9 alone and the ensembles reached 0.98 /
-0.92 / 0.36 (``benchmarks/results/hopper_ensemble``). So an ensemble is a tool here, and no default uses it.
+an RMBIL seed fails"). Averaging fits removes a failing member only when most members are good: with 50 Hopper
+demonstrations and the default preset, one of the 8 harness fits rated alone scored 0.74 and the three 3-member
+ensembles 0.990 / 0.992 / 0.984 (``benchmarks/results/hopper_fast_noval``); with a preset that fails more often
+(the held-out tail of ``validation_fraction=0.1``), 5 of 9 fits were below 0.9 and the ensembles reached 0.98 /
+0.92 / 0.36 (``benchmarks/results/hopper_ensemble``). The benchmark harness fits RMBIL as an ensemble of 3.
 
 Each member is a whole :class:`~sb3_rmbil.rmbil.RMBIL` (its own Neural ODE, controller and generator) trained on the
 same demonstrations with its own seed. At inference each member's action is clipped to the action space, as its
@@ -84,7 +85,7 @@ class RMBILEnsemble:
 
     Example:
         >>> from sb3_rmbil import RMBILEnsemble, demos
-        >>> ensemble = RMBILEnsemble(demos.load("Hopper-v4", n_episodes=10), n_members=3, preset="fast").learn()
+        >>> ensemble = RMBILEnsemble(demos.load("Hopper-v4", n_episodes=10), n_members=3).learn()
         >>> action, _ = ensemble.policy.predict(obs, deterministic=True)
 
     Args:

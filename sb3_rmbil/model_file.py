@@ -18,6 +18,7 @@ from imitation.data import types
 from imitation.util import logger as imit_logger
 from stable_baselines3.common.utils import get_device
 
+from sb3_rmbil.presets import PRESETS
 from sb3_rmbil.save_util import box_from_json, box_to_json, load_archive, save_archive
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -101,13 +102,16 @@ class ModelFileMixin:
             ValueError: If the weights do not match the hyperparameters (``source`` names the file in the message).
         """
         config = dict(meta["config"])
+        # Every field is in the file; the preset only fills the fields that are newer than the file. A preset renamed
+        # or removed since (``"fast"`` became the default in issue #14) takes the default's place.
+        preset = meta["preset"] if meta["preset"] in PRESETS else "default"
         model = cls(
             observation_space=box_from_json(meta["observation_space"]),
             action_space=box_from_json(meta["action_space"]),
             device=get_device(device),
             custom_logger=custom_logger,
             rng=rng,
-            preset=meta["preset"],
+            preset=preset,
             sample_period=meta["sample_period"],
             **{k: tuple(v) if isinstance(v, list) else v for k, v in config.items()},
         )

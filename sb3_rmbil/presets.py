@@ -1,9 +1,8 @@
 """Hyperparameters of RMBIL as data: :class:`RMBILConfig` and the named presets of :data:`PRESETS`.
 
 ``"paper"`` is Table 3 of the appendix; ``"default"`` is sized for a 2-core CPU by measurement (see the README for
-how and why it differs); ``"fast"`` is that default at about half the cost (Euler, tolerances in units of a
-demonstrated step; see its comment); ``"tiny"`` is for tests and smoke runs. Any field can be overridden by keyword in
-:class:`~sb3_rmbil.rmbil.RMBIL`.
+how and why it differs); ``"rk4"`` is the default before issue #14, at about twice the cost; ``"tiny"`` is for tests
+and smoke runs. Any field can be overridden by keyword in :class:`~sb3_rmbil.rmbil.RMBIL`.
 """
 
 from __future__ import annotations
@@ -257,8 +256,8 @@ DYNAMICS_FIELDS: tuple[str, ...] = (
 )
 
 
-#: The ``"default"`` preset (see :data:`PRESETS`).
-_DEFAULT: dict[str, Any] = dict(
+#: The ``"rk4"`` preset: the default until issue #14 (see :data:`PRESETS`).
+_RK4: dict[str, Any] = dict(
     dynamics_hidden=(256, 256),
     solver="rk4",
     horizon=10,
@@ -275,6 +274,9 @@ _DEFAULT: dict[str, Any] = dict(
     noise_mode="every_step",
     gain=0.1,
 )
+
+#: The ``"default"`` preset (see :data:`PRESETS`).
+_DEFAULT: dict[str, Any] = dict(_RK4, solver="euler", tol_unit="step", dynamics_tol=0.01, controller_tol=0.01, robust_tol=0.01)
 
 #: Named presets: each is a set of overrides of :class:`RMBILConfig`'s defaults.
 PRESETS: Registry[dict[str, Any]] = Registry(
@@ -308,22 +310,17 @@ PRESETS: Registry[dict[str, Any]] = Registry(
             noise_mode="every_step",
             gain=0.1,
         ),
-        # Sized for 2 CPU cores by measurement on Hopper-v4 (README, "Making RMBIL imitate on Hopper"): a 256-wide RK4
-        # model, epochs of a fixed 20480 windows, and the auxiliary action-consistency term (beyond the paper).
-        "default": dict(_DEFAULT),
-        # The default made about twice as fast (the speed issue, #14; docs/results.md, "Whole fits beside BC"): Euler at
-        # the sample period (the Neural ODE's multi-step error equals RK4's there, at a quarter of the cost) and phases
-        # that stop at 1 % of a demonstrated step's variance. Every demonstration is trained on whole: holding out the
-        # last tenth of each (validation_fraction=0.1, best-epoch restore) made 3 of 6 Hopper fits fail where none
+        # Sized for 2 CPU cores by measurement on Hopper-v4 (README, "Making RMBIL imitate on Hopper"): a 256-wide
+        # model, epochs of a fixed 20480 windows, and the auxiliary action-consistency term (beyond the paper). Since
+        # the speed issue (#14; docs/results.md, "Whole fits beside BC") it integrates with Euler at the sample period
+        # (the Neural ODE's multi-step error equals RK4's there, at a quarter of the cost), and its phases stop at 1 %
+        # of a demonstrated step's variance. Every demonstration is trained on whole: holding out the last tenth of
+        # each (validation_fraction=0.1, best-epoch restore) made 3 of 6 Hopper fits fail where none of those seeds
         # fails without it (benchmarks/results/hopper_fast_noval).
-        "fast": dict(
-            _DEFAULT,
-            solver="euler",
-            tol_unit="step",
-            dynamics_tol=0.01,
-            controller_tol=0.01,
-            robust_tol=0.01,
-        ),
+        "default": dict(_DEFAULT),
+        # The default before issue #14: RK4, absolute tolerances that never stop a phase, about twice the cost. The
+        # runs of benchmarks/results made before that change used it under the name "default".
+        "rk4": dict(_RK4),
         "tiny": dict(
             dynamics_hidden=(64, 64),
             controller_hidden=(64, 64),

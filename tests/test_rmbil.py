@@ -120,6 +120,17 @@ def test_save_load_round_trip_is_exact(fitted, tmp_path) -> None:
             assert torch.equal(v, w), (name, k)
 
 
+def test_a_file_whose_preset_no_longer_exists_loads_its_own_configuration(fitted, tmp_path, monkeypatch) -> None:
+    """Files saved with the preset ``"fast"``, removed when it became the default (issue #14), still load."""
+    monkeypatch.setattr(fitted, "preset", "fast")
+    loaded = RMBIL.load(fitted.save(tmp_path / "model"), device="cpu")
+    assert loaded.config == fitted.config
+    obs = np.random.default_rng(1).normal(size=(8, 2)).astype(np.float32)
+    np.testing.assert_array_equal(
+        fitted.policy.predict(obs, deterministic=True)[0], loaded.policy.predict(obs, deterministic=True)[0]
+    )
+
+
 def test_save_never_overwrites_unless_asked(fitted, tmp_path) -> None:
     target = tmp_path / "model.zip"
     target.write_bytes(b"user data")

@@ -38,7 +38,7 @@ HELD_OUT = 5  # deterministic-kind episodes used for the diagnostics (never trai
 
 #: Settings of the Neural ODE and CVAE shared by every variant (one fit per n_demos and seed).
 BASE: dict[str, Any] = dict(
-    preset="default",
+    preset="rk4",  # the default preset when this ablation was run (issue #14 changed the default)
     dynamics_epochs=60,
     generator_epochs=40,
     lr_decay_every=20,

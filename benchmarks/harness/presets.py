@@ -26,6 +26,8 @@ class HarnessPreset:
         rmbil_overrides: Overrides of ``RMBILConfig`` fields for both (the harness passes the env's spaces and
             ``sample_period=env.unwrapped.dt`` itself).
         eval_gains: ``K_n`` values RMBIL is evaluated at (paper Fig. 4: 0.1, 1 and 10).
+        rmbil_members: Fits per ``rmbil`` and ``mbil`` cell (an ``RMBILEnsemble`` when > 1), as the harness BC is an
+            ensemble of 5 policies.
         methods: Per method, overrides of its learner's defaults.
         harness: Overrides of :class:`~benchmarks.harness.config.HarnessConfig` fields.
         demos: Numbers of demonstrations of the demos sweep.
@@ -37,6 +39,7 @@ class HarnessPreset:
     rmbil_preset: str = "default"
     rmbil_overrides: dict[str, Any] = field(default_factory=dict)
     eval_gains: tuple[float, ...] = (0.1, 1.0, 10.0)
+    rmbil_members: int = 1
     methods: dict[str, dict[str, Any]] = field(default_factory=dict)
     harness: dict[str, Any] = field(default_factory=dict)
     demos: tuple[int, ...] = (1, 5, 10, 25, 50)
@@ -58,7 +61,7 @@ class HarnessPreset:
             gail_robust_budgets: GAIL checkpoints evaluated as ``gail[<budget>]`` in the robustness experiment
                 (overrides ``robust_budgets``; None: every checkpoint).
         """
-        rmbil = dict(preset=self.rmbil_preset, overrides=copy.deepcopy(self.rmbil_overrides))
+        rmbil = dict(preset=self.rmbil_preset, overrides=copy.deepcopy(self.rmbil_overrides), n_members=self.rmbil_members)
         out: dict[str, dict[str, Any]] = {name: {} for name in ("bc", "dart", "gail", "mbil")}
         for name, settings in self.methods.items():
             out[name] = copy.deepcopy(settings)
@@ -77,8 +80,10 @@ class HarnessPreset:
 HARNESS_PRESETS: Registry[HarnessPreset] = Registry(
     "harness preset",
     {
-        # The runs of benchmarks/results: every learner at its documented defaults, 50 evaluation episodes.
-        "default": HarnessPreset(),
+        # The runs of benchmarks/results: every learner at its documented defaults, 50 evaluation episodes; RMBIL and
+        # MBIL as ensembles of 3 fits, which cost about what the 5-policy BC does (benchmarks/results/speed). One of 8
+        # single Hopper fits rated alone fell to 0.74 (benchmarks/results/hopper_fast_noval).
+        "default": HarnessPreset(rmbil_members=3),
         # The quick tier (CI): every method and experiment in a few minutes on 2 cores. Nothing here is meant to learn.
         "quick": HarnessPreset(
             rmbil_overrides=dict(dynamics_epochs=1, controller_epochs=1, robust_epochs=1, generator_epochs=1),

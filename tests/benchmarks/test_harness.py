@@ -402,6 +402,13 @@ def test_gail_budget_flags_reach_the_gail_settings() -> None:
     assert "robust_budgets" not in HARNESS_PRESETS["default"].method_settings()["gail"]
 
 
+def test_the_default_run_fits_rmbil_and_mbil_as_ensembles_of_three_and_the_quick_tier_one() -> None:
+    default, quick = HARNESS_PRESETS["default"].method_settings(), HARNESS_PRESETS["quick"].method_settings()
+    assert default["rmbil"]["n_members"] == default["mbil"]["n_members"] == 3
+    assert quick["rmbil"]["n_members"] == quick["mbil"]["n_members"] == 1
+    assert M.make_learner("rmbil", **default["rmbil"])._member_seeds(2) == [2, 2 + 104729, 2 + 2 * 104729]
+
+
 def test_dynamics_experiment_checks_only_rmbil_settings(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     config = _config(tmp_path / "run")
     storage.open_run(config, ["gail"])

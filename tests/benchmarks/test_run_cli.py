@@ -34,8 +34,8 @@ def test_usage_errors_exit_2(args, message, tmp_path: Path, capsys: pytest.Captu
 def test_set_overrides_a_learner_setting_and_an_rmbil_field() -> None:
     settings = run.apply_overrides(
         {"bc": {}, "rmbil": {"overrides": {}}},
-        ["bc.n_members=3", "rmbil.solver=euler", "rmbil.preset=fast", "rmbil.n_members=3"],
+        ["bc.n_members=3", "rmbil.solver=euler", "rmbil.preset=rk4", "rmbil.n_members=3"],
     )
     assert settings["bc"]["n_members"] == 3 and settings["rmbil"]["overrides"]["solver"] == "euler"
-    assert settings["rmbil"]["preset"] == "fast" and settings["rmbil"]["n_members"] == 3
+    assert settings["rmbil"]["preset"] == "rk4" and settings["rmbil"]["n_members"] == 3
     assert "n_members" not in settings["rmbil"]["overrides"]
