@@ -46,6 +46,12 @@ TOY = dict(
     gain=1.0,
     action_consistency=0.0,  # the paper's losses only: these tests check its propositions
     windows_per_epoch=None,
+    # The paper's absolute tolerance, as when these tests were measured: the controller stops after 11 epochs at 1e-4.
+    # With the default's step tolerance it runs all 15, and the MBIL fit scores 0.70 instead of 0.93.
+    tol_unit="absolute",
+    dynamics_tol=1e-4,
+    controller_tol=1e-4,
+    robust_tol=1e-4,
 )
 
 
