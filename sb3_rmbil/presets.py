@@ -318,7 +318,7 @@ PRESETS: Registry[dict[str, Any]] = Registry(
         # each (validation_fraction=0.1, best-epoch restore) made 3 of 6 Hopper fits fail where none of those seeds
         # fails without it (benchmarks/results/hopper_fast_noval).
         "default": dict(_DEFAULT),
-        # The default before issue #14: RK4, absolute tolerances that never stop a phase, about twice the cost. The
+        # The default before issue #14: RK4, absolute tolerances (no Hopper phase reaches 1e-4), about twice the cost. The
         # runs of benchmarks/results made before that change used it under the name "default".
         "rk4": dict(_RK4),
         "tiny": dict(
