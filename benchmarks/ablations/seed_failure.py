@@ -113,12 +113,18 @@ def _real_divergence(model: RMBIL, env_id: str, cloud: np.ndarray, episodes: int
     )
 
 
-def analyse(run: Path, env_id: str, n_demos: int, episodes: int = 20, real_episodes: int = 4, steps: int = 300) -> dict:
-    """Every measurement of the module docstring for the ``rmbil`` fits ``n<n_demos>_s*`` of ``run``."""
+def _finished_fits(run: Path, env_id: str, n_demos: int) -> tuple[Path, list[str]]:
+    """The ``rmbil`` fit folder of ``run`` for ``env_id`` and the names of its finished fits ``n<n_demos>_s*``."""
     fit_root = run / "fits" / env_tag(env_id) / "rmbil"
     names = sorted(p.name for p in fit_root.iterdir() if p.name.startswith(f"n{n_demos}_s") and (p / "fit.json").exists())
     if not names:
         raise SystemExit(f"no finished rmbil fits n{n_demos}_s* under {fit_root}")
+    return fit_root, names
+
+
+def analyse(run: Path, env_id: str, n_demos: int, episodes: int = 20, real_episodes: int = 4, steps: int = 300) -> dict:
+    """Every measurement of the module docstring for the ``rmbil`` fits ``n<n_demos>_s*`` of ``run``."""
+    fit_root, names = _finished_fits(run, env_id, n_demos)
     fits = {n: RMBIL.load(fit_root / n / "rmbil.zip", device="cpu") for n in names}
     train_sets = {n: json.loads((fit_root / n / "fit.json").read_text())["demo_indices"] for n in names}
     held = demos.load(env_id, None, kind="deterministic")[:20]  # never trained on: the deterministic expert's episodes
@@ -158,10 +164,7 @@ def analyse(run: Path, env_id: str, n_demos: int, episodes: int = 20, real_episo
 
 def ensemble_members(run: Path, env_id: str, n_demos: int, episodes: int = 20) -> dict:
     """Each member of the ``rmbil`` ensemble fits ``n<n_demos>_s*`` of ``run``, and the ensemble, on the tuning stream."""
-    fit_root = run / "fits" / env_tag(env_id) / "rmbil"
-    cells = sorted(p.name for p in fit_root.iterdir() if p.name.startswith(f"n{n_demos}_s") and (p / "fit.json").exists())
-    if not cells:
-        raise SystemExit(f"no finished rmbil fits n{n_demos}_s* under {fit_root}")
+    fit_root, cells = _finished_fits(run, env_id, n_demos)
     out = {}
     for name in cells:
         ensemble = RMBILEnsemble.load(fit_root / name / "rmbil.zip", device="cpu")

@@ -267,9 +267,6 @@ def test_mbil_is_rmbil_without_noise_and_with_the_same_controller_epochs() -> No
     assert plain._overrides() == {"sigma_x": 0.0}
 
 
-#: RMBIL/MBIL settings of a fit of seconds: small networks, one epoch per phase.
-
-
 def _tiny_rmbil_run(run_dir: Path, mbil_overrides: dict | None = None) -> hconfig.HarnessConfig:
     settings = {
         "rmbil": dict(overrides=TINY_RMBIL, eval_gains=[0.1]),

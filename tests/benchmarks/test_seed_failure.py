@@ -10,6 +10,7 @@ import pytest
 from benchmarks import experiments
 from benchmarks.ablations import seed_failure
 from benchmarks.harness import config as hconfig
+from benchmarks.seeds import MEMBER_SEED_STRIDE
 from tests.harness_settings import TINY_RMBIL
 
 
@@ -66,7 +67,5 @@ def test_members_mode_rates_each_member_of_ensemble_fits(tmp_path_factory) -> No
     experiments.run_experiments(config, ["demos"], ["Hopper-v4"], ["rmbil"], [1], [0], [1])
     seed_failure.main(["--run", str(run_dir), "--demos", "1", "--members", "--episodes", "1"])
     result = json.loads((run_dir / "ensemble_members_Hopper-v4_n1.json").read_text())
-    from benchmarks.seeds import MEMBER_SEED_STRIDE
-
     assert list(result["cells"]["n1_s0"]["members"]) == ["0", str(MEMBER_SEED_STRIDE)]
     assert "| n1_s0 |" in (run_dir / "ensemble_members_Hopper-v4_n1.md").read_text()
