@@ -1,4 +1,4 @@
-"""Shipped expert demonstrations (50 episodes x 1000 steps per env) and reference returns.
+"""Shipped expert demonstrations (50 episodes per env and kind) and reference returns.
 
 Files under ``sb3_rmbil/data/demos/``:
 
@@ -9,8 +9,11 @@ Files under ``sb3_rmbil/data/demos/``:
   returns, the seeds used and rejected, and how the expert was trained.
 
 Each ``.npz`` (written with ``np.savez_compressed``, read with ``allow_pickle=False``) holds ``obs``
-``(n, 1001, obs_dim)``, ``acts`` ``(n, 1000, act_dim)``, ``rews`` ``(n, 1000)`` (float32) and ``seeds`` ``(n,)``
-(the ``env.reset(seed=...)`` of each episode). Only episodes that ran the full 1000 steps without terminating are kept.
+``(n, T + 1, obs_dim)``, ``acts`` ``(n, T, act_dim)``, ``rews`` ``(n, T)`` (float32) and ``seeds`` ``(n,)`` (the
+``env.reset(seed=...)`` of each episode), with ``T`` the env's time limit (1000 for the MuJoCo benchmarks). Only
+successful episodes are kept: those that ran to the time limit without terminating, or, on a task whose goal ends the
+episode (``MountainCarContinuous-v0`` of the zoo, :mod:`sb3_rmbil.zoo`), those that reached it. Episodes of
+different lengths are padded and their lengths stored as ``lengths`` ``(n,)``; :func:`load` cuts the padding off.
 
 Why two kinds: with deterministic demonstrations the action is a function of the state, so a dynamics model learned
 from them cannot tell what an action does on its own; the stochastic ones excite the dynamics.
@@ -47,6 +50,7 @@ TERMINATIONS: Registry[str] = Registry("termination", {"honoured": "terminate", 
 """Valid ``termination`` arguments of :func:`normalize_return`, with the key of their reference returns."""
 
 EPISODE_LENGTH = 1000
+"""Time limit of the MuJoCo benchmarks' shipped demonstrations (the zoo's follow their env's)."""
 
 
 def demo_path(env_id: str, kind: str) -> Path:
@@ -111,9 +115,10 @@ def load_arrays(env_id: str, kind: str = "stochastic") -> dict[str, np.ndarray]:
 def load(env_id: str, n_episodes: int | None = 10, kind: str = "stochastic") -> list[TrajectoryWithRew]:
     """Load shipped expert demonstrations as imitation trajectories.
 
-    Each trajectory has ``obs`` float32 ``(1001, obs_dim)`` (final observation included), ``acts`` float32
-    ``(1000, act_dim)``, ``rews`` float32 ``(1000,)``, ``infos=None`` and ``terminal=True``: the episodes end at the
-    1000-step time limit, which imitation's own rollout collector also records as ``terminal=True``.
+    Each trajectory has ``obs`` float32 ``(T + 1, obs_dim)`` (final observation included), ``acts`` float32
+    ``(T, act_dim)``, ``rews`` float32 ``(T,)``, ``infos=None`` and ``terminal=True``: the episodes end at the time
+    limit (``T`` = 1000 on the MuJoCo benchmarks), which imitation's own rollout collector also records as
+    ``terminal=True``, or at their goal.
 
     Args:
         env_id: Gymnasium id, e.g. ``"Hopper-v4"``.
@@ -139,9 +144,12 @@ def load(env_id: str, n_episodes: int | None = 10, kind: str = "stochastic") -> 
             "imitation.data.rollout.rollout (the generator of the shipped files is benchmarks/experts/make_demos.py "
             "in the source repository)."
         )
+    lengths = arrays.get("lengths", np.full(n_shipped, arrays["acts"].shape[1]))
     return [
-        TrajectoryWithRew(obs=arrays["obs"][i], acts=arrays["acts"][i], infos=None, terminal=True, rews=arrays["rews"][i])
-        for i in range(n_episodes)
+        TrajectoryWithRew(
+            obs=arrays["obs"][i, : n + 1], acts=arrays["acts"][i, :n], infos=None, terminal=True, rews=arrays["rews"][i, :n]
+        )
+        for i, n in zip(range(n_episodes), lengths)
     ]
 
 
@@ -180,6 +188,11 @@ def normalize_return(env_id: str, R: float | np.ndarray, termination: str = "hon
     """
     key = TERMINATIONS.get(termination)
     ref = reference_returns(env_id)["returns"]
+    if key not in ref["expert"]:
+        raise ValueError(
+            f"{env_id} has no reference return with termination {termination!r}: its termination cannot be switched off "
+            f"(use termination='honoured')."
+        )
     r_exp, r_rand = ref["expert"][key]["mean"], ref["random"][key]["mean"]
     out = (np.asarray(R, dtype=np.float64) - r_rand) / (r_exp - r_rand)
     return float(out) if np.ndim(out) == 0 else out

@@ -37,6 +37,7 @@ from torch import nn
 
 from sb3_rmbil.networks import ACTIVATIONS
 from sb3_rmbil.save_util import box_from_json
+from sb3_rmbil.zoo import ZOO, AnalyticExpert, make_expert
 
 EXPERTS_DIR = Path(__file__).resolve().parent / "data" / "experts"
 """Folder holding the shipped expert files."""
@@ -56,12 +57,12 @@ EXPERTS: dict[str, Path] = _scan_registry()
 
 
 def shipped_envs() -> list[str]:
-    """Env ids that have a shipped expert.
+    """Env ids that have an expert: a shipped TRPO expert, or an analytic one of :mod:`sb3_rmbil.zoo`.
 
     Returns:
         Sorted list of env ids.
     """
-    return sorted(EXPERTS)
+    return sorted({*EXPERTS, *ZOO})
 
 
 class ExpertPolicy(BasePolicy):
@@ -255,19 +256,22 @@ def load_from_files(weights_path: str | os.PathLike, metadata_path: str | os.Pat
     return policy
 
 
-def load(env_id: str, generator: th.Generator | None = None) -> ExpertPolicy:
-    """Load the shipped expert for ``env_id``.
+def load(env_id: str, generator: th.Generator | None = None) -> ExpertPolicy | AnalyticExpert:
+    """Load the expert for ``env_id``: its shipped TRPO expert, or the zoo's analytic one (:mod:`sb3_rmbil.zoo`).
 
     Args:
-        env_id: Gymnasium id, one of :data:`EXPERTS`.
-        generator: Optional torch generator for ``predict(..., deterministic=False)``.
+        env_id: Gymnasium id, one of :func:`shipped_envs`.
+        generator: Optional torch generator for ``predict(..., deterministic=False)`` (TRPO experts only; an
+            analytic expert draws from torch's global generator, or from the ``rng`` given to its ``sample``).
 
     Returns:
-        An :class:`ExpertPolicy` taking raw observations.
+        An :class:`ExpertPolicy` or an :class:`~sb3_rmbil.zoo.AnalyticExpert`, taking raw observations.
 
     Raises:
-        ValueError: If no expert is shipped for ``env_id``.
+        ValueError: If there is no expert for ``env_id``.
     """
+    if env_id in ZOO and env_id not in EXPERTS:
+        return make_expert(env_id)
     weights, meta = _paths(env_id)
     policy = load_from_files(weights, meta)
     policy.set_generator(generator)

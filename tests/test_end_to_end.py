@@ -11,7 +11,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_rmbil import RMBIL
-from sb3_rmbil.lqr_expert import LQRExpert
+from sb3_rmbil.zoo import LQRExpert
 from tests import input_affine
 
 

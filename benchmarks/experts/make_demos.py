@@ -1,12 +1,16 @@
-"""Generate the shipped expert demonstrations and reference returns from the shipped experts.
+"""Generate the shipped expert demonstrations and reference returns from the shipped and the zoo's experts.
 
 Examples::
 
     python -m benchmarks.experts.make_demos --env Hopper-v4            # (re)write sb3_rmbil/data/demos/Hopper-v4_*
     python -m benchmarks.experts.make_demos --env Hopper-v4 --check    # regenerate in memory, compare with the shipped files
+    python -m benchmarks.experts.make_demos --env Pendulum-v1 MountainCarContinuous-v0   # the zoo (sb3_rmbil.zoo)
 
 Both demonstration kinds use the env's own random initial states from ``env.reset(seed=s)`` with ``s = 0, 1, ...``;
-episodes that terminate before the 1000-step time limit are rejected (their seeds are recorded). Stochastic
+episodes that fail are rejected (their seeds are recorded): an episode fails when it terminates before the env's time
+limit, except on a task whose termination is its goal (``ZooTask.success_on_termination``: MountainCarContinuous), where
+it fails when it reaches the time limit instead. Episodes of different lengths are padded (observations with the last
+one, actions and rewards with zeros) and their lengths stored as ``lengths``. Stochastic
 demonstrations draw the Gaussian noise of episode ``s`` from ``np.random.default_rng(s)``; the recorded action is the
 executed one (clipped to the action space, as SB3's ``predict`` does). Reference returns use SB3's
 ``evaluate_policy`` on a ``make_vec_env(..., seed=10_000)`` env, 50 episodes, termination honoured and ignored
@@ -31,6 +35,9 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from benchmarks.methods.evaluation import random_policy
 from sb3_rmbil import demos, experts
 from sb3_rmbil.experts import ExpertPolicy
+from sb3_rmbil.zoo import ZOO, AnalyticExpert
+
+Expert = ExpertPolicy | AnalyticExpert
 
 N_EPISODES = 50
 EVAL_SEED = 10_000
@@ -42,11 +49,18 @@ IGNORE_TERMINATION_KWARGS: dict[str, dict[str, Any]] = {
     "Ant-v4": dict(terminate_when_unhealthy=False),
     "Humanoid-v4": dict(terminate_when_unhealthy=False),
 }
-NEVER_TERMINATES = {"HalfCheetah-v4", "Swimmer-v4", "Reacher-v4"}
+NEVER_TERMINATES = {"HalfCheetah-v4", "Swimmer-v4", "Reacher-v4", "Pendulum-v1"}
+# Envs whose termination cannot be switched off: only the "terminate" reference is measured.
+TERMINATION_ONLY = {"InvertedPendulum-v4", "InvertedDoublePendulum-v4", "MountainCarContinuous-v0"}
+
+
+def success_on_termination(env_id: str) -> bool:
+    """Whether ``terminated`` means that an episode of ``env_id`` reached its goal (not that it failed)."""
+    return env_id in ZOO and ZOO[env_id].success_on_termination
 
 
 def rollout_episode(
-    env: gym.Env, policy: ExpertPolicy, seed: int, kind: str
+    env: gym.Env, policy: Expert, seed: int, kind: str
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
     """Run one episode from ``env.reset(seed=seed)``.
 
@@ -57,9 +71,10 @@ def rollout_episode(
         kind: ``"stochastic"`` or ``"deterministic"``.
 
     Returns:
-        ``(obs, acts, rews, full)``: float32 arrays, ``full`` is True iff the episode reached the time limit
-        without terminating.
+        ``(obs, acts, rews, success)``: float32 arrays; ``success`` is True iff the episode reached the time limit
+        without terminating (or, for a task whose goal ends it, terminated before the limit).
     """
+    goal_ends = success_on_termination(env.spec.id) if env.spec is not None else False
     rng = np.random.default_rng(seed)
     obs, _ = env.reset(seed=seed)
     all_obs, all_acts, all_rews = [obs], [], []
@@ -74,15 +89,13 @@ def rollout_episode(
         all_obs.append(obs)
         all_acts.append(action)
         all_rews.append(rew)
-        if terminated:
-            return np.asarray(all_obs, np.float32), np.asarray(all_acts), np.asarray(all_rews, np.float32), False
-        if truncated:
-            full = len(all_acts) == demos.EPISODE_LENGTH
-            return np.asarray(all_obs, np.float32), np.asarray(all_acts), np.asarray(all_rews, np.float32), full
+        if terminated or truncated:
+            arrays = np.asarray(all_obs, np.float32), np.asarray(all_acts), np.asarray(all_rews, np.float32)
+            return (*arrays, bool(terminated) == goal_ends)
 
 
-def make_kind(env_id: str, policy: ExpertPolicy, kind: str, n_episodes: int) -> tuple[dict[str, np.ndarray], list[int]]:
-    """Collect ``n_episodes`` full-length episodes of one kind.
+def make_kind(env_id: str, policy: Expert, kind: str, n_episodes: int) -> tuple[dict[str, np.ndarray], list[int]]:
+    """Collect ``n_episodes`` successful episodes of one kind.
 
     Args:
         env_id: Gymnasium id.
@@ -91,10 +104,11 @@ def make_kind(env_id: str, policy: ExpertPolicy, kind: str, n_episodes: int) -> 
         n_episodes: Number of accepted episodes to collect.
 
     Returns:
-        ``(arrays, rejected_seeds)`` where ``arrays`` has ``obs``, ``acts``, ``rews``, ``seeds``.
+        ``(arrays, rejected_seeds)`` where ``arrays`` has ``obs``, ``acts``, ``rews``, ``seeds`` (and ``lengths`` when
+        the episodes differ in length).
     """
     env = gym.make(env_id)
-    assert env.spec is not None and env.spec.max_episode_steps == demos.EPISODE_LENGTH
+    assert env.spec is not None and env.spec.max_episode_steps is not None
     kept: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     seeds: list[int] = []
     rejected: list[int] = []
@@ -110,25 +124,36 @@ def make_kind(env_id: str, policy: ExpertPolicy, kind: str, n_episodes: int) -> 
             rejected.append(seed)
         seed += 1
     env.close()
+    lengths = np.asarray([len(k[1]) for k in kept], dtype=np.int64)
+    longest = int(lengths.max())
+
+    def pad(x: np.ndarray, n: int, edge: bool) -> np.ndarray:
+        widths = [(0, n - len(x))] + [(0, 0)] * (x.ndim - 1)
+        return np.pad(x, widths, mode="edge") if edge else np.pad(x, widths)
+
     arrays = dict(
-        obs=np.stack([k[0] for k in kept]),
-        acts=np.stack([k[1] for k in kept]),
-        rews=np.stack([k[2] for k in kept]),
+        obs=np.stack([pad(k[0], longest + 1, True) for k in kept]),
+        acts=np.stack([pad(k[1], longest, False) for k in kept]),
+        rews=np.stack([pad(k[2], longest, False) for k in kept]),
         seeds=np.asarray(seeds, dtype=np.int64),
     )
+    if (lengths != longest).any():
+        arrays["lengths"] = lengths
     return arrays, rejected
 
 
-def _stats(returns: list[float] | np.ndarray, lengths: list[int] | np.ndarray | None = None) -> dict[str, Any]:
+def _stats(
+    returns: list[float] | np.ndarray, lengths: list[int] | np.ndarray | None = None, limit: int | None = None
+) -> dict[str, Any]:
     r = np.asarray(returns, dtype=np.float64)
     out: dict[str, Any] = dict(mean=float(r.mean()), std=float(r.std()), min=float(r.min()), max=float(r.max()), n=len(r))
     if lengths is not None:
         lens = np.asarray(lengths)
-        out.update(mean_length=float(lens.mean()), n_full_length=int((lens == demos.EPISODE_LENGTH).sum()))
+        out.update(mean_length=float(lens.mean()), n_full_length=int((lens == limit).sum()))
     return out
 
 
-def reference_stats(env_id: str, policy: ExpertPolicy, n_episodes: int) -> dict[str, dict[str, dict[str, Any]]]:
+def reference_stats(env_id: str, policy: Expert, n_episodes: int) -> dict[str, dict[str, dict[str, Any]]]:
     """Expert (deterministic) and uniform-random returns, termination honoured and ignored.
 
     Args:
@@ -137,13 +162,14 @@ def reference_stats(env_id: str, policy: ExpertPolicy, n_episodes: int) -> dict[
         n_episodes: Episodes per measurement.
 
     Returns:
-        ``{policy: {termination: stats}}``.
+        ``{policy: {termination: stats}}`` (no ``"ignore_termination"`` for the envs of :data:`TERMINATION_ONLY`).
     """
+    limit = gym.spec(env_id).max_episode_steps
     out: dict[str, dict[str, dict[str, Any]]] = {"expert": {}, "random": {}}
     settings = {"terminate": {}}
     if env_id in IGNORE_TERMINATION_KWARGS:
         settings["ignore_termination"] = IGNORE_TERMINATION_KWARGS[env_id]
-    elif env_id not in NEVER_TERMINATES:
+    elif env_id not in NEVER_TERMINATES | TERMINATION_ONLY:
         raise ValueError(f"Don't know how to ignore termination for {env_id}")
     for key, env_kwargs in settings.items():
         for name in ("expert", "random"):
@@ -153,18 +179,18 @@ def reference_stats(env_id: str, policy: ExpertPolicy, n_episodes: int) -> dict[
                 model, venv, n_eval_episodes=n_episodes, deterministic=True, return_episode_rewards=True, warn=False
             )
             venv.close()
-            out[name][key] = _stats(rets, lens)
+            out[name][key] = _stats(rets, lens, limit)
     for name in out:
-        if "ignore_termination" not in out[name]:  # never terminates: both settings are the same measurement
+        if env_id in NEVER_TERMINATES:  # never terminates: both settings are the same measurement
             out[name]["ignore_termination"] = dict(out[name]["terminate"])
     return out
 
 
 def generate(env_id: str, n_episodes: int = N_EPISODES) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, Any]]:
-    """Generate both demonstration kinds and the reference JSON for ``env_id`` from its shipped expert.
+    """Generate both demonstration kinds and the reference JSON for ``env_id`` from its expert.
 
     Args:
-        env_id: Gymnasium id with a shipped expert.
+        env_id: Gymnasium id with a shipped expert or one of the zoo (:mod:`sb3_rmbil.zoo`).
         n_episodes: Accepted episodes per kind.
 
     Returns:
@@ -181,15 +207,20 @@ def generate(env_id: str, n_episodes: int = N_EPISODES) -> tuple[dict[str, dict[
         arrays[kind], rejected = make_kind(env_id, policy, kind, n_episodes)
         demo_info[kind] = dict(
             returns=_stats(arrays[kind]["rews"].astype(np.float64).sum(axis=1)),
+            **({"lengths": _stats(arrays[kind]["lengths"])} if "lengths" in arrays[kind] else {}),
             seeds=arrays[kind]["seeds"].tolist(),
             rejected_seeds=rejected,
             n_rejected=len(rejected),
         )
     returns = reference_stats(env_id, policy, n_episodes)
-    meta = experts.metadata(env_id)
+    if isinstance(policy, AnalyticExpert):
+        expert_info = dict(algo="analytic", controller=type(policy).__name__, noise_std=policy.noise_std)
+    else:
+        meta = experts.metadata(env_id)
+        expert_info = {"exported_algo_class": meta.get("algo"), "checkpoint": meta.get("source_model"), **meta.get("training", {})}
     reference = dict(
         env_id=env_id,
-        episode_length=demos.EPISODE_LENGTH,
+        episode_length=gym.spec(env_id).max_episode_steps,
         n_episodes=n_episodes,
         returns=returns,
         eval=dict(
@@ -199,7 +230,7 @@ def generate(env_id: str, n_episodes: int = N_EPISODES) -> tuple[dict[str, dict[
             ignore_termination_kwargs=IGNORE_TERMINATION_KWARGS.get(env_id, {}),
         ),
         demos=demo_info,
-        expert={"exported_algo_class": meta.get("algo"), "checkpoint": meta.get("source_model"), **meta.get("training", {})},
+        expert=expert_info,
         generation_wall_clock_s=time.time() - start,
     )
     return arrays, reference
@@ -243,10 +274,13 @@ def markdown_table(env_ids: list[str]) -> str:
     for env_id in env_ids:
         ref = demos.reference_returns(env_id)
         r, d, e = ref["returns"], ref["demos"], ref["expert"]
-        step = e.get("exported_timestep", e.get("total_timesteps"))
-        total, minutes = e["total_timesteps"] / 1e6, e["wall_clock_s"] / 60
-        train = f"{e.get('algo', '?')}, {step / 1e6:.2f}M of {total:.2f}M steps, {minutes:.0f} min"
-        cells = [fmt(r[p][t]) for p in ("expert", "random") for t in ("terminate", "ignore_termination")]
+        if e.get("algo") == "analytic":
+            train = f"analytic ({e['controller']}, noise std {e['noise_std']:g})"
+        else:
+            step = e.get("exported_timestep", e.get("total_timesteps"))
+            total, minutes = e["total_timesteps"] / 1e6, e["wall_clock_s"] / 60
+            train = f"{e.get('algo', '?')}, {step / 1e6:.2f}M of {total:.2f}M steps, {minutes:.0f} min"
+        cells = [fmt(r[p][t]) if t in r[p] else "-" for p in ("expert", "random") for t in ("terminate", "ignore_termination")]
         demo_cells = [f"{fmt(d[k]['returns'])} ({d[k]['n_rejected']})" for k in demos.KINDS]
         lines.append("| " + " | ".join([env_id, train, *cells, *demo_cells]) + " |")
     return "\n".join(lines)

@@ -70,11 +70,13 @@ def evaluate_returns(
     return [float(r) for r in returns], [int(n) for n in lengths]
 
 
-def env_spaces(env_id: str) -> tuple[spaces.Box, spaces.Box, float]:
-    """Observation space, action space and sample period (``env.unwrapped.dt``) of ``env_id``."""
+def env_spaces(env_id: str) -> tuple[spaces.Box, spaces.Box, float | None]:
+    """Observation space, action space and sample period (``env.unwrapped.dt``; None for an env without one, such as
+    ``MountainCarContinuous-v0``, whose time is counted in samples) of ``env_id``."""
     env = gym.make(env_id)
     try:
-        return env.observation_space, env.action_space, float(env.unwrapped.dt)
+        dt = getattr(env.unwrapped, "dt", None)
+        return env.observation_space, env.action_space, None if dt is None else float(dt)
     finally:
         env.close()
 
