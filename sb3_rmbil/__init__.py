@@ -34,6 +34,8 @@ _LAZY = {
     "demos": "sb3_rmbil.demos",
     "experts": "sb3_rmbil.experts",
     "diagnostics": "sb3_rmbil.diagnostics",
+    "zoo": "sb3_rmbil.zoo",
+    "UnidentifiableActionWarning": "sb3_rmbil.dataset",
 }
 
 __all__ = ["__version__", "register_envs", *_LAZY]

@@ -1,6 +1,7 @@
 """Demonstrations at the door: validation of imitation ``Trajectory`` objects, inferred spaces, training windows.
 
-Everything a user can get wrong about the data is checked here, once, with a message that says what to change.
+Everything a user can get wrong about the data is checked here, once, with a message that says what to change; and
+:func:`action_excitation` measures, from the data alone, whether the demonstrations can tell what an action does.
 """
 
 from __future__ import annotations
@@ -112,6 +113,65 @@ def validate_demonstrations(
         if np.any(arr < space.low - slack) or np.any(arr > space.high + slack):
             raise ValueError(f"Some demonstrated {name} lie outside the given space {space}; pass the env's own space.")
     return trajs, observation_space, action_space
+
+
+class UnidentifiableActionWarning(UserWarning):
+    """The demonstrations' actions are almost a function of their states (:func:`action_excitation`)."""
+
+
+#: Below this :func:`action_excitation`, ``RMBIL`` warns that the action's effect is not identifiable from the data.
+#: Calibrated on the shipped demonstrations (``docs/results.md``, "Can the data tell what an action does?"): with 5 or
+#: more demonstrations every deterministic kind reads 0.0000-0.0029 and every stochastic kind 0.05-0.55, except
+#: HalfCheetah's, whose expert explores little (0.002-0.005, against 0.0000-0.0001 for its deterministic kind). One
+#: demonstration reads higher (Hopper's and Walker2d's deterministic kinds: 0.007-0.008).
+EXCITATION_WARNING = 0.01
+
+
+_CHI2_1_MEDIAN = 0.454936  # median of a chi-squared variable with one degree of freedom
+
+
+@torch.no_grad()
+def action_excitation(trajs: Sequence[types.Trajectory], max_queries: int = 2000, seed: int = 0) -> float:
+    """Share of the demonstrated actions' variance that their states do not explain (0: a function of the state).
+
+    Offline, from the data alone. Each of up to ``max_queries`` demonstrated states is predicted from its
+    ``2 d + 4`` nearest neighbours (``d`` state dimensions, on standardized states and actions, itself left out) by a
+    local affine fit with a small ridge; the variance of that prediction's error, per action dimension and estimated
+    robustly (median squared error / 0.455, exact for Gaussian errors), is the result. An expert that explores (Gaussian action noise) leaves a share about its noise's; a deterministic smooth
+    expert leaves about 0, and then a dynamics model fitted to the data cannot tell the action's effect from the
+    state's (closed-loop data: ``NOTES.md`` measured an input-sensitivity R^2 of 0.31 on such Hopper data, 0.88 with
+    exploration). A discontinuous expert reads higher than its noise (the switch looks like noise), sparse data too.
+
+    Args:
+        trajs: The demonstrations.
+        max_queries: States tested (a random subset, seeded by ``seed``).
+        seed: Seed of the subset.
+
+    Returns:
+        The unexplained share, about 0 to 1.
+    """
+    x = np.concatenate([np.asarray(t.obs[:-1], np.float64) for t in trajs])
+    u = np.concatenate([np.asarray(t.acts, np.float64) for t in trajs])
+    varying = x.std(axis=0) > 1e-8
+    x = (x[:, varying] - x[:, varying].mean(axis=0)) / x[:, varying].std(axis=0)
+    u = (u - u.mean(axis=0)) / (u.std(axis=0) + 1e-8)
+    X, U = torch.as_tensor(x), torch.as_tensor(u)
+    d = X.shape[1]
+    k = min(2 * d + 4, len(X) - 1)
+    ridge = 1e-2 * k * torch.eye(d + 1, dtype=X.dtype)
+    ridge[0, 0] = 0.0  # the intercept is not shrunk
+    queries = torch.as_tensor(np.random.default_rng(seed).permutation(len(X))[:max_queries])
+    errors = []
+    for chunk in torch.split(queries, 256):
+        dist = torch.cdist(X[chunk], X)
+        dist[torch.arange(len(chunk)), chunk] = float("inf")
+        nn = dist.topk(k, largest=False).indices
+        a = torch.cat([torch.ones(len(chunk), k, 1, dtype=X.dtype), X[nn] - X[chunk, None]], dim=-1)
+        coef = torch.linalg.solve(a.transpose(1, 2) @ a + ridge, a.transpose(1, 2) @ U[nn])
+        errors.append((U[chunk] - coef[:, 0]).pow(2))  # the fit's intercept predicts the query
+    # A robust variance: the median squared error over queries and action dimensions, divided by the median of chi^2_1
+    # (sparse starts and saturated actions give a few fits huge errors, which made a mean swing 100x with the subset).
+    return float(torch.cat(errors).median() / _CHI2_1_MEDIAN)
 
 
 def split_heldout(

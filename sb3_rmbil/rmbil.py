@@ -19,6 +19,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -31,7 +32,15 @@ from imitation.util import logger as imit_logger
 from stable_baselines3.common.utils import get_device
 
 from sb3_rmbil.controller import NDIController, closed_loop_rollout, implied_action_mse
-from sb3_rmbil.dataset import WindowDataset, check_box, split_heldout, validate_demonstrations
+from sb3_rmbil.dataset import (
+    EXCITATION_WARNING,
+    UnidentifiableActionWarning,
+    WindowDataset,
+    action_excitation,
+    check_box,
+    split_heldout,
+    validate_demonstrations,
+)
 from sb3_rmbil.dynamics import ActuatedNeuralODE
 from sb3_rmbil.generator import CVAEGenerator
 from sb3_rmbil.model_file import ModelFileMixin
@@ -106,6 +115,7 @@ class RMBIL(ModelFileMixin, algo_base.DemonstrationAlgorithm[types.Transitions])
         self._curriculum_horizon: int | None = None  # set by the controller phase's horizon curriculum
         self._reused_dynamics: PhaseResult | None = None  # set by from_parts: phase 1 of the model it came from
         self._trajectories: list[types.Trajectory] = []
+        self.action_excitation: float | None = None  # of the demonstrations set (dataset.action_excitation)
         if observation_space is not None and action_space is not None:
             self._build(observation_space, action_space)
         super().__init__(demonstrations=demonstrations, custom_logger=custom_logger or imit_logger.configure(format_strs=[]))
@@ -166,6 +176,16 @@ class RMBIL(ModelFileMixin, algo_base.DemonstrationAlgorithm[types.Transitions])
             self._build(obs_space, act_space)
         if not self._fitted_statistics:
             self._fit_statistics(trajs)
+        self.action_excitation = action_excitation(trajs)
+        if self.action_excitation < EXCITATION_WARNING:
+            warnings.warn(
+                f"Only {self.action_excitation:.2%} of the demonstrated actions' variance is not explained by their "
+                "states: the actions are almost a function of the state, so the Neural ODE cannot tell what an action "
+                "does and RMBIL may do worse than BC. Demonstrations with exploration noise (the expert's stochastic "
+                "actions) make the action's effect identifiable.",
+                UnidentifiableActionWarning,
+                stacklevel=2,
+            )
         self._trajectories = trajs
         train, held = split_heldout(trajs, self.config.validation_fraction, self.config.horizon)
         build = lambda part: WindowDataset.build(  # noqa: E731

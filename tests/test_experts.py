@@ -15,7 +15,7 @@ from stable_baselines3.common.policies import BasePolicy
 
 from sb3_rmbil import experts
 
-SHIPPED = experts.shipped_envs()
+SHIPPED = sorted(experts.EXPERTS)  # the TRPO experts (the zoo has its own tests)
 
 
 def test_hopper_is_shipped() -> None:

@@ -14,6 +14,7 @@ from benchmarks.methods.base import Learner
 from benchmarks.methods.evaluation import env_spaces
 from benchmarks.seeds import MEMBER_SEED_STRIDE
 from sb3_rmbil import RMBIL, RMBILEnsemble
+from sb3_rmbil.dataset import action_excitation
 from sb3_rmbil.presets import make_config
 
 #: Settings (``n_members``) and configuration fields (``time_unit``) added after run folders existed, with the value
@@ -101,7 +102,7 @@ class RMBILLearner(Learner):
         self.model = self._make_model(demos, env_id, seed, logger)
         self._learn(progress_bar)
         self._policy = self.model.policy
-        return self._fit_info()
+        return dict(self._fit_info(), action_excitation=action_excitation(demos))
 
     def _learn(self, progress_bar: bool) -> None:
         """``model.learn()``; an ensemble keeps each finished member in :attr:`work_dir`, and resumes from it."""

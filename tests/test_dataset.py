@@ -1,0 +1,49 @@
+"""Tests of :mod:`sb3_rmbil.dataset`: the offline identifiability check :func:`action_excitation` and its warning."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+from imitation.data import types
+
+from sb3_rmbil import RMBIL, UnidentifiableActionWarning, demos
+from sb3_rmbil.dataset import EXCITATION_WARNING, action_excitation
+
+
+def _trajs(noise_std: float, n: int = 20, steps: int = 200, seed: int = 0) -> list[types.Trajectory]:
+    """A 3-state random walk with the smooth action ``sin(x0) + x1 x2`` plus Gaussian noise of ``noise_std``."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        x = np.cumsum(0.1 * rng.standard_normal((steps + 1, 3)), axis=0)
+        u = (np.sin(x[:-1, :1]) + x[:-1, 1:2] * x[:-1, 2:3]) + noise_std * rng.standard_normal((steps, 1))
+        out.append(types.Trajectory(obs=x.astype(np.float32), acts=u.astype(np.float32), infos=None, terminal=True))
+    return out
+
+
+def test_excitation_reads_the_share_of_action_noise() -> None:
+    smooth = action_excitation(_trajs(0.0))
+    assert smooth < 0.01
+    trajs = _trajs(0.5)
+    acts = np.concatenate([t.acts for t in trajs])
+    share = 0.5**2 / acts.var()  # the noise's share of the action variance
+    assert action_excitation(trajs) == pytest.approx(share, rel=0.3)
+    assert action_excitation(trajs) == action_excitation(trajs)  # seeded
+
+
+@pytest.mark.parametrize("env_id", ["Hopper-v4", "Walker2d-v4", "MountainCarContinuous-v0", "InvertedDoublePendulum-v4"])
+def test_shipped_kinds_fall_either_side_of_the_threshold(env_id: str) -> None:
+    for seed in (0, 1):
+        assert action_excitation(demos.load(env_id, 5, "deterministic"), seed=seed) < EXCITATION_WARNING / 3
+        assert action_excitation(demos.load(env_id, 5, "stochastic"), seed=seed) > 5 * EXCITATION_WARNING
+
+
+def test_rmbil_warns_on_deterministic_demonstrations_only() -> None:
+    with pytest.warns(UnidentifiableActionWarning, match="not explained by their states.*stochastic"):
+        model = RMBIL(_trajs(0.0, n=3))
+    assert model.action_excitation is not None and model.action_excitation < EXCITATION_WARNING
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UnidentifiableActionWarning)
+        assert RMBIL(_trajs(0.5, n=3)).action_excitation > EXCITATION_WARNING
