@@ -184,7 +184,7 @@ class RMBIL(ModelFileMixin, algo_base.DemonstrationAlgorithm[types.Transitions])
                 "does and RMBIL may do worse than BC. Demonstrations with exploration noise (the expert's stochastic "
                 "actions) make the action's effect identifiable.",
                 UnidentifiableActionWarning,
-                stacklevel=2,
+                stacklevel=4,  # the caller of RMBIL(...), through DemonstrationAlgorithm.__init__
             )
         self._trajectories = trajs
         train, held = split_heldout(trajs, self.config.validation_fraction, self.config.horizon)

@@ -257,6 +257,22 @@ def test_quick_tier_produces_every_output(tmp_path: Path) -> None:
         assert f"| {variant} |" in demos_table
 
 
+def test_the_zoo_runs_in_the_harness(tmp_path: Path) -> None:
+    """MountainCar: demonstrations of different lengths, no ``dt`` (one sample is one time unit), a goal that ends the
+    episode; DART queries its analytic expert. The fit records how identifiable the action's effect is."""
+    from benchmarks import run
+
+    out = run.main(
+        ["--quick", "--env", "MountainCarContinuous-v0", "--methods", "bc,dart,rmbil", "--experiment", "demos"]
+        + ["--out-root", str(tmp_path), "--name", "z", "--no-progress"]
+    )
+    table = out["demos"]["table"].read_text()
+    for variant in ("bc", "dart", "rmbil[K=0.1]"):
+        assert f"| {variant} |" in table
+    info = json.loads((tmp_path / "z" / "fits" / "MountainCarContinuous-v0" / "rmbil" / "n1_s0" / "fit.json").read_text())
+    assert info["sample_period"] == 1.0 and info["action_excitation"] > 0.1  # stochastic demonstrations
+
+
 def test_mbil_is_rmbil_without_noise_and_with_the_same_controller_epochs() -> None:
     from sb3_rmbil.presets import make_config
 
