@@ -24,9 +24,9 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from sb3_rmbil.zoo import ZOO, make_expert
 from sb3_rmbil.presets import PRESETS, make_config
 from sb3_rmbil.rmbil import RMBIL
+from sb3_rmbil.zoo import ZOO, make_expert
 
 #: Overrides that make the default preset fit InvertedPendulum-v4 in about a minute on 2 cores.
 INVERTED_PENDULUM_OVERRIDES: dict[str, Any] = dict(
@@ -102,7 +102,10 @@ def main(argv: list[str] | None = None) -> float:
     if out.exists():
         parser.error(f"--out {out} exists; a model file is never overwritten: choose another path.")
     try:
-        overrides = {**(INVERTED_PENDULUM_OVERRIDES if args.env == "InvertedPendulum-v4" else {}), **_parse_overrides(args.set)}
+        overrides = {
+            **(INVERTED_PENDULUM_OVERRIDES if args.env == "InvertedPendulum-v4" else {}),
+            **_parse_overrides(args.set),
+        }
         make_config(args.preset, **overrides)
         env = gym.make(args.env)
         trajs, expert_return, random_return = demonstrations(args.env, args.n_demos, args.seed)

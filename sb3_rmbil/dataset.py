@@ -134,13 +134,14 @@ _CHI2_1_MEDIAN = 0.454936  # median of a chi-squared variable with one degree of
 def action_excitation(trajs: Sequence[types.Trajectory], max_queries: int = 2000, seed: int = 0) -> float:
     """Share of the demonstrated actions' variance that their states do not explain (0: a function of the state).
 
-    Offline, from the data alone. Each of up to ``max_queries`` demonstrated states is predicted from its
-    ``2 d + 4`` nearest neighbours (``d`` state dimensions, on standardized states and actions, itself left out) by a
-    local affine fit with a small ridge; the variance of that prediction's error, per action dimension and estimated
-    robustly (median squared error / 0.455, exact for Gaussian errors), is the result. An expert that explores (Gaussian action noise) leaves a share about its noise's; a deterministic smooth
-    expert leaves about 0, and then a dynamics model fitted to the data cannot tell the action's effect from the
-    state's (closed-loop data: ``NOTES.md`` measured an input-sensitivity R^2 of 0.31 on such Hopper data, 0.88 with
-    exploration). A discontinuous expert reads higher than its noise (the switch looks like noise), sparse data too.
+    Offline, from the data alone. Each of up to ``max_queries`` demonstrated states is predicted from its ``2 d + 4``
+    nearest neighbours (``d`` state dimensions, on standardized states and actions, itself left out) by a local affine
+    fit with a small ridge; the variance of that prediction's error, per action dimension and estimated robustly (median
+    squared error / 0.455, exact for Gaussian errors), is the result. An expert that explores (Gaussian action noise)
+    leaves a share about its noise's; a deterministic smooth expert leaves about 0, and then a dynamics model fitted to
+    the data cannot tell the action's effect from the state's (closed-loop data: ``NOTES.md`` measured an
+    input-sensitivity R^2 of 0.31 on such Hopper data, 0.88 with exploration). The few states at the switch of a
+    discontinuous expert do not move the median; one demonstration reads a little higher than many.
 
     Args:
         trajs: The demonstrations.

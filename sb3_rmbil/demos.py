@@ -14,6 +14,9 @@ Each ``.npz`` (written with ``np.savez_compressed``, read with ``allow_pickle=Fa
 successful episodes are kept: those that ran to the time limit without terminating, or, on a task whose goal ends the
 episode (``MountainCarContinuous-v0`` of the zoo, :mod:`sb3_rmbil.zoo`), those that reached it. Episodes of
 different lengths are padded and their lengths stored as ``lengths`` ``(n,)``; :func:`load` cuts the padding off.
+The goal-conditioned tasks of gymnasium-robotics (:mod:`sb3_rmbil.goal_tasks`) have ``Dict`` observations: one array
+``obs__<key>`` per key (``observation``, ``achieved_goal``, ``desired_goal``) instead of ``obs``, loaded as imitation's
+``DictObs``; an episode is kept when the env says success at its last step.
 
 Why two kinds: with deterministic demonstrations the action is a function of the state, so a dynamics model learned
 from them cannot tell what an action does on its own; the stochastic ones excite the dynamics.
@@ -145,11 +148,18 @@ def load(env_id: str, n_episodes: int | None = 10, kind: str = "stochastic") -> 
             "in the source repository)."
         )
     lengths = arrays.get("lengths", np.full(n_shipped, arrays["acts"].shape[1]))
+    dict_keys = [k[len("obs__") :] for k in arrays if k.startswith("obs__")]
+
+    def observations(i: int, n: int) -> np.ndarray | types.DictObs:
+        if dict_keys:
+            return types.DictObs({key: arrays[f"obs__{key}"][i, : n + 1] for key in dict_keys})
+        return arrays["obs"][i, : n + 1]
+
     return [
         TrajectoryWithRew(
-            obs=arrays["obs"][i, : n + 1], acts=arrays["acts"][i, :n], infos=None, terminal=True, rews=arrays["rews"][i, :n]
+            obs=observations(i, n), acts=arrays["acts"][i, :n], infos=None, terminal=True, rews=arrays["rews"][i, :n]
         )
-        for i, n in zip(range(n_episodes), lengths)
+        for i, n in zip(range(n_episodes), lengths[:n_episodes], strict=True)
     ]
 
 

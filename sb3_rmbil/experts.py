@@ -35,6 +35,7 @@ import torch as th
 from stable_baselines3.common.policies import BasePolicy
 from torch import nn
 
+from sb3_rmbil import goal_tasks
 from sb3_rmbil.networks import ACTIVATIONS
 from sb3_rmbil.save_util import box_from_json
 from sb3_rmbil.zoo import ZOO, AnalyticExpert, make_expert
@@ -57,12 +58,13 @@ EXPERTS: dict[str, Path] = _scan_registry()
 
 
 def shipped_envs() -> list[str]:
-    """Env ids that have an expert: a shipped TRPO expert, or an analytic one of :mod:`sb3_rmbil.zoo`.
+    """Env ids that have an expert: a shipped TRPO expert, an analytic one of :mod:`sb3_rmbil.zoo`, or a scripted one
+    of :mod:`sb3_rmbil.goal_tasks` (those need gymnasium-robotics).
 
     Returns:
         Sorted list of env ids.
     """
-    return sorted({*EXPERTS, *ZOO})
+    return sorted({*EXPERTS, *ZOO, *goal_tasks.GOAL_TASKS})
 
 
 class ExpertPolicy(BasePolicy):
@@ -256,8 +258,9 @@ def load_from_files(weights_path: str | os.PathLike, metadata_path: str | os.Pat
     return policy
 
 
-def load(env_id: str, generator: th.Generator | None = None) -> ExpertPolicy | AnalyticExpert:
-    """Load the expert for ``env_id``: its shipped TRPO expert, or the zoo's analytic one (:mod:`sb3_rmbil.zoo`).
+def load(env_id: str, generator: th.Generator | None = None) -> ExpertPolicy | AnalyticExpert | goal_tasks.ScriptedGoalExpert:
+    """Load the expert for ``env_id``: its shipped TRPO expert, the zoo's analytic one (:mod:`sb3_rmbil.zoo`) or a
+    goal-conditioned task's scripted one (:mod:`sb3_rmbil.goal_tasks`).
 
     Args:
         env_id: Gymnasium id, one of :func:`shipped_envs`.
@@ -265,13 +268,16 @@ def load(env_id: str, generator: th.Generator | None = None) -> ExpertPolicy | A
             analytic expert draws from torch's global generator, or from the ``rng`` given to its ``sample``).
 
     Returns:
-        An :class:`ExpertPolicy` or an :class:`~sb3_rmbil.zoo.AnalyticExpert`, taking raw observations.
+        An :class:`ExpertPolicy`, :class:`~sb3_rmbil.zoo.AnalyticExpert` or
+        :class:`~sb3_rmbil.goal_tasks.ScriptedGoalExpert`, taking raw observations.
 
     Raises:
         ValueError: If there is no expert for ``env_id``.
     """
     if env_id in ZOO and env_id not in EXPERTS:
         return make_expert(env_id)
+    if env_id in goal_tasks.GOAL_TASKS:
+        return goal_tasks.make_expert(env_id)
     weights, meta = _paths(env_id)
     policy = load_from_files(weights, meta)
     policy.set_generator(generator)

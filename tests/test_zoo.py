@@ -54,7 +54,9 @@ def test_expert_matches_its_reference_return(env_id: str) -> None:
 def test_first_episode_regenerates_bit_for_bit(env_id: str, kind: str) -> None:
     arrays = demos.load_arrays(env_id, kind)
     first = demos.load(env_id, 1, kind=kind)[0]
-    obs, acts, rews, success = make_demos.rollout_episode(gym.make(env_id), experts.load(env_id), int(arrays["seeds"][0]), kind)
+    obs, acts, rews, success = make_demos.rollout_episode(
+        gym.make(env_id), experts.load(env_id), int(arrays["seeds"][0]), kind
+    )
     assert success
     np.testing.assert_array_equal(obs, first.obs)
     np.testing.assert_array_equal(acts, first.acts)

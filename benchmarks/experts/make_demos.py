@@ -35,9 +35,10 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from benchmarks.methods.evaluation import random_policy
 from sb3_rmbil import demos, experts
 from sb3_rmbil.experts import ExpertPolicy
+from sb3_rmbil.goal_tasks import GOAL_TASKS, ScriptedGoalExpert, is_success
 from sb3_rmbil.zoo import ZOO, AnalyticExpert
 
-Expert = ExpertPolicy | AnalyticExpert
+Expert = ExpertPolicy | AnalyticExpert | ScriptedGoalExpert
 
 N_EPISODES = 50
 EVAL_SEED = 10_000
@@ -49,7 +50,7 @@ IGNORE_TERMINATION_KWARGS: dict[str, dict[str, Any]] = {
     "Ant-v4": dict(terminate_when_unhealthy=False),
     "Humanoid-v4": dict(terminate_when_unhealthy=False),
 }
-NEVER_TERMINATES = {"HalfCheetah-v4", "Swimmer-v4", "Reacher-v4", "Pendulum-v1"}
+NEVER_TERMINATES = {"HalfCheetah-v4", "Swimmer-v4", "Reacher-v4", "Pendulum-v1", *GOAL_TASKS}
 # Envs whose termination cannot be switched off: only the "terminate" reference is measured.
 TERMINATION_ONLY = {"InvertedPendulum-v4", "InvertedDoublePendulum-v4", "MountainCarContinuous-v0"}
 
@@ -59,9 +60,7 @@ def success_on_termination(env_id: str) -> bool:
     return env_id in ZOO and ZOO[env_id].success_on_termination
 
 
-def rollout_episode(
-    env: gym.Env, policy: Expert, seed: int, kind: str
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+def rollout_episode(env: gym.Env, policy: Expert, seed: int, kind: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
     """Run one episode from ``env.reset(seed=seed)``.
 
     Args:
@@ -71,10 +70,12 @@ def rollout_episode(
         kind: ``"stochastic"`` or ``"deterministic"``.
 
     Returns:
-        ``(obs, acts, rews, success)``: float32 arrays; ``success`` is True iff the episode reached the time limit
-        without terminating (or, for a task whose goal ends it, terminated before the limit).
+        ``(obs, acts, rews, success)``: float32 arrays (``obs`` a dict of them for a ``Dict`` observation space);
+        ``success`` is True iff the episode reached the time limit without terminating (or, for a task whose goal
+        ends it, terminated before the limit; for a goal-conditioned task, its ``info`` says success at the end).
     """
-    goal_ends = success_on_termination(env.spec.id) if env.spec is not None else False
+    env_id = env.spec.id if env.spec is not None else ""
+    goal_ends = success_on_termination(env_id)
     rng = np.random.default_rng(seed)
     obs, _ = env.reset(seed=seed)
     all_obs, all_acts, all_rews = [obs], [], []
@@ -85,13 +86,19 @@ def rollout_episode(
         else:
             action = np.clip(policy.distribution_params(obs)[0], low, high)
         action = action.astype(np.float32)
-        obs, rew, terminated, truncated, _ = env.step(action)
+        obs, rew, terminated, truncated, info = env.step(action)
         all_obs.append(obs)
         all_acts.append(action)
         all_rews.append(rew)
         if terminated or truncated:
-            arrays = np.asarray(all_obs, np.float32), np.asarray(all_acts), np.asarray(all_rews, np.float32)
-            return (*arrays, bool(terminated) == goal_ends)
+            success = is_success(env_id, info) if env_id in GOAL_TASKS else bool(terminated) == goal_ends
+            return _stack_obs(all_obs), np.asarray(all_acts), np.asarray(all_rews, np.float32), success
+
+
+def _stack_obs(all_obs: list[Any]) -> np.ndarray | dict[str, np.ndarray]:
+    if isinstance(all_obs[0], dict):
+        return {k: np.asarray([o[k] for o in all_obs], np.float32) for k in all_obs[0]}
+    return np.asarray(all_obs, np.float32)
 
 
 def make_kind(env_id: str, policy: Expert, kind: str, n_episodes: int) -> tuple[dict[str, np.ndarray], list[int]]:
@@ -104,18 +111,21 @@ def make_kind(env_id: str, policy: Expert, kind: str, n_episodes: int) -> tuple[
         n_episodes: Number of accepted episodes to collect.
 
     Returns:
-        ``(arrays, rejected_seeds)`` where ``arrays`` has ``obs``, ``acts``, ``rews``, ``seeds`` (and ``lengths`` when
-        the episodes differ in length).
+        ``(arrays, rejected_seeds)`` where ``arrays`` has ``obs`` (``obs__<key>`` per key of a ``Dict`` space),
+        ``acts``, ``rews``, ``seeds`` (and ``lengths`` when the episodes differ in length).
     """
     env = gym.make(env_id)
     assert env.spec is not None and env.spec.max_episode_steps is not None
-    kept: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    kept: list[tuple[Any, np.ndarray, np.ndarray]] = []
     seeds: list[int] = []
     rejected: list[int] = []
     seed = 0
     while len(kept) < n_episodes:
         if seed >= 20 * n_episodes:
             raise RuntimeError(f"{env_id} {kind}: only {len(kept)} full episodes out of {seed} seeds")
+        if env_id in GOAL_TASKS:  # a fresh simulator each episode: Fetch's reset keeps MuJoCo's warm start
+            env.close()
+            env = gym.make(env_id)
         obs, acts, rews, full = rollout_episode(env, policy, seed, kind)
         if full:
             kept.append((obs, acts, rews))
@@ -131,8 +141,12 @@ def make_kind(env_id: str, policy: Expert, kind: str, n_episodes: int) -> tuple[
         widths = [(0, n - len(x))] + [(0, 0)] * (x.ndim - 1)
         return np.pad(x, widths, mode="edge") if edge else np.pad(x, widths)
 
+    if isinstance(kept[0][0], dict):  # Dict observations: one array per key, obs__<key>
+        obs_arrays = {f"obs__{key}": np.stack([pad(k[0][key], longest + 1, True) for k in kept]) for key in kept[0][0]}
+    else:
+        obs_arrays = dict(obs=np.stack([pad(k[0], longest + 1, True) for k in kept]))
     arrays = dict(
-        obs=np.stack([pad(k[0], longest + 1, True) for k in kept]),
+        **obs_arrays,
         acts=np.stack([pad(k[1], longest, False) for k in kept]),
         rews=np.stack([pad(k[2], longest, False) for k in kept]),
         seeds=np.asarray(seeds, dtype=np.int64),
@@ -175,11 +189,25 @@ def reference_stats(env_id: str, policy: Expert, n_episodes: int) -> dict[str, d
         for name in ("expert", "random"):
             venv = make_vec_env(env_id, n_envs=1, seed=EVAL_SEED, env_kwargs=env_kwargs)
             model = policy if name == "expert" else random_policy(env_id, RANDOM_SEED)
+            successes: list[bool] = []
+
+            def record(local: dict[str, Any], _: dict[str, Any], successes: list[bool] = successes) -> None:
+                if env_id in GOAL_TASKS and local["done"]:
+                    successes.append(is_success(env_id, local["info"]))
+
             rets, lens = evaluate_policy(
-                model, venv, n_eval_episodes=n_episodes, deterministic=True, return_episode_rewards=True, warn=False
+                model,
+                venv,
+                n_eval_episodes=n_episodes,
+                deterministic=True,
+                return_episode_rewards=True,
+                warn=False,
+                callback=record,
             )
             venv.close()
             out[name][key] = _stats(rets, lens, limit)
+            if env_id in GOAL_TASKS:
+                out[name][key]["success_rate"] = float(np.mean(successes))
     for name in out:
         if env_id in NEVER_TERMINATES:  # never terminates: both settings are the same measurement
             out[name]["ignore_termination"] = dict(out[name]["terminate"])
@@ -213,11 +241,16 @@ def generate(env_id: str, n_episodes: int = N_EPISODES) -> tuple[dict[str, dict[
             n_rejected=len(rejected),
         )
     returns = reference_stats(env_id, policy, n_episodes)
-    if isinstance(policy, AnalyticExpert):
-        expert_info = dict(algo="analytic", controller=type(policy).__name__, noise_std=policy.noise_std)
+    if isinstance(policy, (AnalyticExpert, ScriptedGoalExpert)):
+        algo = "analytic" if isinstance(policy, AnalyticExpert) else "scripted"
+        expert_info = dict(algo=algo, controller=type(policy).__name__, noise_std=policy.noise_std)
     else:
         meta = experts.metadata(env_id)
-        expert_info = {"exported_algo_class": meta.get("algo"), "checkpoint": meta.get("source_model"), **meta.get("training", {})}
+        expert_info = {
+            "exported_algo_class": meta.get("algo"),
+            "checkpoint": meta.get("source_model"),
+            **meta.get("training", {}),
+        }
     reference = dict(
         env_id=env_id,
         episode_length=gym.spec(env_id).max_episode_steps,
@@ -274,8 +307,8 @@ def markdown_table(env_ids: list[str]) -> str:
     for env_id in env_ids:
         ref = demos.reference_returns(env_id)
         r, d, e = ref["returns"], ref["demos"], ref["expert"]
-        if e.get("algo") == "analytic":
-            train = f"analytic ({e['controller']}, noise std {e['noise_std']:g})"
+        if e.get("algo") in ("analytic", "scripted"):
+            train = f"{e['algo']} ({e['controller']}, noise std {e['noise_std']:g})"
         else:
             step = e.get("exported_timestep", e.get("total_timesteps"))
             total, minutes = e["total_timesteps"] / 1e6, e["wall_clock_s"] / 60
