@@ -100,6 +100,21 @@ DYNAMICS_STRUCTURES: Registry[type[nn.Module]] = Registry(
 )
 
 
+class _StaticContext(nn.Module):
+    """``f_theta`` on a state whose last ``n_static`` dimensions are a context that does not move (a goal): they are
+    not inputs of the field, and their derivative is zero."""
+
+    def __init__(self, field: nn.Module, state_dim: int, n_static: int) -> None:
+        super().__init__()
+        self.field = field
+        mask = torch.ones(state_dim)
+        mask[state_dim - n_static :] = 0.0
+        self.register_buffer("mask", mask)
+
+    def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        return self.mask * self.field(self.mask * x, u)
+
+
 class _ZOHField(nn.Module):
     """The vector field seen by the solver over one ZOH interval, with the held input and the output scale as
     attributes (set by :meth:`ActuatedNeuralODE.step`).
@@ -159,9 +174,12 @@ class ActuatedNeuralODE(nn.Module):
         substeps: Fixed-grid steps per ZOH interval (ignored by adaptive solvers).
         adjoint: Back-propagate with the adjoint method (``torchdiffeq.odeint_adjoint``), trading compute for memory.
         time_scale: Time units per unit of the model's clock (see above).
+        static_dims: The last ``static_dims`` state dimensions are a context that does not move (the goal of a
+            goal-conditioned task, :mod:`sb3_rmbil.goal_tasks`): ``f_theta`` neither reads them nor changes them.
 
     Raises:
-        ValueError: For an unknown solver or structure, ``substeps < 1`` or ``time_scale <= 0``.
+        ValueError: For an unknown solver or structure, ``substeps < 1``, ``time_scale <= 0`` or ``static_dims``
+            outside ``[0, state_dim)``.
     """
 
     def __init__(
@@ -177,8 +195,11 @@ class ActuatedNeuralODE(nn.Module):
         substeps: int = 1,
         adjoint: bool = False,
         time_scale: float = 1.0,
+        static_dims: int = 0,
     ) -> None:
         super().__init__()
+        if not 0 <= static_dims < state_dim:
+            raise ValueError(f"static_dims must be in [0, {state_dim}), got {static_dims}.")
         self.solver_spec = get_solver(solver)
         field_class = DYNAMICS_STRUCTURES.get(structure)
         if substeps < 1:
@@ -191,6 +212,9 @@ class ActuatedNeuralODE(nn.Module):
         self.state_dim, self.action_dim = state_dim, action_dim
         self.solver, self.rtol, self.atol, self.substeps, self.adjoint = solver, rtol, atol, substeps, adjoint
         self.field = field_class(state_dim, action_dim, hidden, activation)
+        self.static_dims = int(static_dims)
+        if static_dims:
+            self.field = _StaticContext(self.field, state_dim, static_dims)
         self._zoh = _ZOHField(self.field)
         self._zoh_aug = _ZOHAugmentedField(self.field, state_dim)
 

@@ -18,6 +18,7 @@ from imitation.data import types
 from imitation.util import logger as imit_logger
 from stable_baselines3.common.utils import get_device
 
+from sb3_rmbil import goals
 from sb3_rmbil.presets import PRESETS
 from sb3_rmbil.save_util import box_from_json, box_to_json, load_archive, save_archive
 
@@ -56,6 +57,7 @@ class ModelFileMixin:
             "observation_space": box_to_json(self.observation_space),
             "action_space": box_to_json(self.action_space),
             "gain": np.asarray(self.policy.gain).tolist(),
+            **({"goal_space": goals.space_to_json(self.goal_space)} if self.goal_space is not None else {}),
             "fitted_statistics": self._fitted_statistics,
         }
         return meta, {name: getattr(self, name).state_dict() for name in PARTS}
@@ -105,8 +107,9 @@ class ModelFileMixin:
         # Every field is in the file; the preset only fills the fields that are newer than the file. A preset renamed
         # or removed since (``"fast"`` became the default in issue #14) takes the default's place.
         preset = meta["preset"] if meta["preset"] in PRESETS else "default"
+        goal_space = meta.get("goal_space")
         model = cls(
-            observation_space=box_from_json(meta["observation_space"]),
+            observation_space=goals.space_from_json(goal_space) if goal_space else box_from_json(meta["observation_space"]),
             action_space=box_from_json(meta["action_space"]),
             device=get_device(device),
             custom_logger=custom_logger,

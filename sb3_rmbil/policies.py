@@ -6,7 +6,7 @@ otherwise. No ODE is solved in the control loop, and the gain ``K_n`` can be cha
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -46,7 +46,8 @@ class FiniteObservationPolicy(BasePolicy):
         deterministic: bool = False,
     ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
         """SB3's ``predict``; raises ``ValueError`` for an observation with NaN or inf."""
-        if not np.all(np.isfinite(observation)):
+        values = observation.values() if isinstance(observation, Mapping) else [observation]
+        if not all(np.all(np.isfinite(np.asarray(v))) for v in values):
             raise ValueError("The observation holds NaN or inf; RMBIL's policy would return NaN actions.")
         return super().predict(observation, state, episode_start, deterministic)
 

@@ -31,6 +31,7 @@ from imitation.data import types
 from imitation.util import logger as imit_logger
 from stable_baselines3.common.utils import get_device
 
+from sb3_rmbil import goals
 from sb3_rmbil.controller import NDIController, closed_loop_rollout, implied_action_mse
 from sb3_rmbil.dataset import (
     EXCITATION_WARNING,
@@ -62,7 +63,9 @@ class RMBIL(ModelFileMixin, algo_base.DemonstrationAlgorithm[types.Transitions])
     Args:
         demonstrations: A sequence of :class:`imitation.data.types.Trajectory` (optional here; see
             :meth:`set_demonstrations`). Each needs at least ``horizon`` transitions.
-        observation_space: A 1-D ``Box``. Inferred when None as ``Box(-inf, inf, (obs_dim,))``.
+        observation_space: A 1-D ``Box``, or a goal-conditioned ``Dict`` of gymnasium-robotics (``observation``,
+            ``achieved_goal``, ``desired_goal``; demonstrations with imitation ``DictObs``, see :mod:`sb3_rmbil.goals`).
+            Inferred when None, as ``Box(-inf, inf, (obs_dim,))`` or from the ``DictObs`` keys.
         action_space: A 1-D ``Box``. Inferred when None as the box spanned by the demonstrated actions; pass the
             env's own space to clip to its real limits instead.
         rng: Random generator for batch sampling and initialisation; a fresh one when None.
@@ -75,7 +78,8 @@ class RMBIL(ModelFileMixin, algo_base.DemonstrationAlgorithm[types.Transitions])
         **hyperparameters: Overrides of any field of :class:`sb3_rmbil.presets.RMBILConfig`.
 
     Raises:
-        TypeError: For non-Box spaces, non-trajectory data or an unknown hyperparameter.
+        TypeError: For spaces other than a 1-D Box or a goal-conditioned Dict, non-trajectory data, DictObs data for a
+            flat model (or the reverse) or an unknown hyperparameter.
         ValueError: For an unknown preset or solver, ``K_n <= 0``, or bad demonstrations.
     """
 
@@ -83,7 +87,7 @@ class RMBIL(ModelFileMixin, algo_base.DemonstrationAlgorithm[types.Transitions])
         self,
         demonstrations: Sequence[types.Trajectory] | None = None,
         *,
-        observation_space: spaces.Box | None = None,
+        observation_space: spaces.Box | spaces.Dict | None = None,
         action_space: spaces.Box | None = None,
         rng: np.random.Generator | None = None,
         device: str | torch.device = "auto",
@@ -104,6 +108,12 @@ class RMBIL(ModelFileMixin, algo_base.DemonstrationAlgorithm[types.Transitions])
             )
         self.rng = rng if rng is not None else np.random.default_rng()
         self.device = get_device(device)
+        #: The goal-conditioned ``Dict`` space of a goal task (:mod:`sb3_rmbil.goals`), else None; the networks then
+        #: work on the flat ``observation_space`` ``[observation, desired_goal]``.
+        self.goal_space: spaces.Dict | None = None
+        if isinstance(observation_space, spaces.Dict):
+            self.goal_space = goals.check_goal_space(observation_space)
+            observation_space = goals.flat_space(observation_space)
         self.observation_space = observation_space
         self.action_space = action_space
         self._torch_gen = torch.Generator(device=self.device).manual_seed(int(self.rng.integers(2**31)))
@@ -111,6 +121,7 @@ class RMBIL(ModelFileMixin, algo_base.DemonstrationAlgorithm[types.Transitions])
         self._val: WindowDataset | None = None  # held-out windows (validation_fraction), None without
         self._fitted_statistics = False
         self._policy: RMBILPolicy | None = None
+        self._goal_policy: goals.GoalConditionedPolicy | None = None
         self.history: list[PhaseResult] = []
         self._curriculum_horizon: int | None = None  # set by the controller phase's horizon curriculum
         self._reused_dynamics: PhaseResult | None = None  # set by from_parts: phase 1 of the model it came from
@@ -146,6 +157,7 @@ class RMBIL(ModelFileMixin, algo_base.DemonstrationAlgorithm[types.Transitions])
             substeps=cfg.substeps,
             adjoint=cfg.adjoint,
             time_scale=self.sample_period if cfg.time_unit == "sample" else 1.0,
+            static_dims=goals.goal_dim(self.goal_space) if self.goal_space is not None else 0,
         ).to(self.device)
         self.controller = NDIController(n, m, cfg.controller_hidden, cfg.activation, cfg.gain).to(self.device)
         self.generator = CVAEGenerator(n, cfg.latent_dim, cfg.generator_hidden, cfg.activation).to(self.device)
@@ -158,6 +170,8 @@ class RMBIL(ModelFileMixin, algo_base.DemonstrationAlgorithm[types.Transitions])
             self.act_normalizer,
             gain=cfg.gain,
         ).to(self.device)
+        if self.goal_space is not None:
+            self._goal_policy = goals.GoalConditionedPolicy(self.goal_space, self._policy)
 
     def set_demonstrations(self, demonstrations: Sequence[types.Trajectory]) -> None:
         """Validates and stores the demonstrations.
@@ -169,6 +183,9 @@ class RMBIL(ModelFileMixin, algo_base.DemonstrationAlgorithm[types.Transitions])
             TypeError: For data that is not a sequence of trajectories, or non-Box spaces.
             ValueError: For too-short trajectories, shapes that disagree with the spaces, or NaN/inf values.
         """
+        demonstrations, self.goal_space = goals.flatten_demonstrations(
+            demonstrations, self.goal_space, flat_model=self.observation_space is not None and self.goal_space is None
+        )
         trajs, obs_space, act_space = validate_demonstrations(
             demonstrations, self.config.horizon, self.observation_space, self.action_space
         )
@@ -215,11 +232,12 @@ class RMBIL(ModelFileMixin, algo_base.DemonstrationAlgorithm[types.Transitions])
         self._fitted_statistics = True
 
     @property
-    def policy(self) -> RMBILPolicy:
-        """The inference policy (an SB3 ``BasePolicy``): CVAE decoder + robust NDI controller."""
+    def policy(self) -> RMBILPolicy | goals.GoalConditionedPolicy:
+        """The inference policy (an SB3 ``BasePolicy``): CVAE decoder + robust NDI controller; behind the env's
+        ``Dict`` space for a goal-conditioned task."""
         if self._policy is None:
             raise RuntimeError("RMBIL has no networks yet: pass demonstrations (or both spaces) first.")
-        return self._policy
+        return self._goal_policy or self._policy
 
     def _require_data(self) -> WindowDataset:
         if self._data is None:
