@@ -87,7 +87,9 @@ def demonstrations(env_id: str, n_demos: int, seed: int) -> tuple[list[types.Tra
 def main(argv: list[str] | None = None) -> float:
     """Runs the main job; returns the normalized return."""
     parser = argparse.ArgumentParser(prog="python -m sb3_rmbil", description=__doc__.split("\n\n")[1])
-    parser.add_argument("--env", default="InvertedPendulum-v4", help="InvertedPendulum-v4 (default) or a shipped env")
+    parser.add_argument(
+        "--env", default="InvertedPendulum-v4", help="InvertedPendulum-v4 (default), another zoo task or a shipped env"
+    )
     parser.add_argument("--n-demos", type=int, default=5)
     parser.add_argument("--preset", default="default", choices=sorted(PRESETS))
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="hyperparameter overrides")
@@ -118,7 +120,7 @@ def main(argv: list[str] | None = None) -> float:
         action_space=env.action_space,
         rng=np.random.default_rng(args.seed),
         preset=args.preset,
-        sample_period=env.unwrapped.dt,
+        sample_period=getattr(env.unwrapped, "dt", None),  # MountainCar and PointMaze count time in samples
         **overrides,
     ).learn(progress_bar=not args.no_progress)
     fit_seconds = time.perf_counter() - start

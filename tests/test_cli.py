@@ -37,3 +37,13 @@ def test_existing_out_fails_before_training(tmp_path: Path, capsys, monkeypatch)
 )
 def test_bad_input_is_one_line_and_exit_2(args, message, tmp_path: Path, capsys, monkeypatch) -> None:
     assert message in _fails([*args, "--out", str(tmp_path / "m.zip")], capsys, monkeypatch)
+
+
+def test_a_zoo_task_without_a_sample_period_runs(tmp_path: Path, capsys) -> None:
+    """MountainCar has no ``dt``: one sample is one time unit; its demonstrations come from the zoo's expert."""
+    out = tmp_path / "mc.zip"
+    cli.main(
+        ["--env", "MountainCarContinuous-v0", "--preset", "tiny", "--n-demos", "2", "--eval-episodes", "1"]
+        + ["--out", str(out), "--no-progress"]
+    )
+    assert out.is_file() and "env MountainCarContinuous-v0: 2 demonstrations" in capsys.readouterr().out
