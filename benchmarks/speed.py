@@ -19,6 +19,8 @@ evaluations the solver made, and reports:
   rate measured in the same run. A trained network's backward costs twice its forward (input and weight gradients),
   so it counts 3x its forward FLOPs; the frozen dynamics of the controller phases only back-propagates to its input
   and counts 2x;
+* GEMMs alone: the same matmuls (forward, input and weight gradients of every layer, at the preset's batch) with
+  nothing else, :func:`gemm_ceiling_gflops`: the share of the peak that the networks' shapes allow at all;
 * ``predict`` latency on one observation against imitation's BC policy with the same hidden layers (4 x 320 ELU, the
   paper's baseline size: RMBIL's inference path is decoder 2 x 320 + controller 2 x 320).
 """
@@ -57,6 +59,38 @@ def matmul_peak_gflops(sizes: tuple[int, ...] = (256, 512, 1024, 2048), repeats:
             for _ in range(reps):
                 torch.mm(a, b)
             best = max(best, 2 * n**3 * reps / (time.perf_counter() - start) / 1e9)
+    return best
+
+
+def gemm_ceiling_gflops(module: nn.Module, batch: int, repeats: int = 5, seconds: float = 0.2) -> float:
+    """The rate of the matmuls alone of one forward and backward of ``module``'s ``nn.Linear`` layers at ``batch``.
+
+    For each layer ``in -> out``: ``(batch, in) @ (in, out)`` (forward), ``(batch, out) @ (out, in)`` (input
+    gradient) and ``(in, batch) @ (batch, out)`` (weight gradient), back to back, best of ``repeats`` timings of
+    about ``seconds`` each. It is the most a training step at these shapes can reach: no activation, solver or Python
+    time, only the GEMMs. Against :func:`matmul_peak_gflops` it says what share of the peak the shapes allow.
+    """
+    layers = [m for m in module.modules() if isinstance(m, nn.Linear)]
+    mats = [(torch.randn(batch, m.in_features), torch.randn(m.in_features, m.out_features)) for m in layers]
+    grads = [torch.randn(batch, m.out_features) for m in layers]
+    flops = sum(3 * 2 * batch * m.in_features * m.out_features for m in layers)
+
+    def run() -> None:
+        for (x, w), g in zip(mats, grads, strict=True):
+            torch.mm(x, w)
+            torch.mm(g, w.T)
+            torch.mm(x.T, g)
+
+    run()
+    start = time.perf_counter()
+    run()
+    reps = max(1, int(seconds / max(time.perf_counter() - start, 1e-6)))
+    best = 0.0
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(reps):
+            run()
+        best = max(best, flops * reps / (time.perf_counter() - start) / 1e9)
     return best
 
 
@@ -121,6 +155,12 @@ def time_phases(preset: str, repeats: int) -> dict[str, dict[str, float]]:
         loss, _, _ = model.generator.loss(data.states[batch + 1], data.states[batch], cfg.kl_weight)
         loss.backward()
 
+    ceilings = {
+        "dynamics": gemm_ceiling_gflops(model.dynamics.field, cfg.batch_size),
+        "controller": gemm_ceiling_gflops(model.controller, cfg.batch_size),
+        "generator": gemm_ceiling_gflops(model.generator, cfg.batch_size),
+    }
+    ceilings["robust"] = ceilings["controller"]
     results = {}
     for phase, fn, per_transition_flops in (
         ("dynamics", dynamics_step, None),
@@ -141,6 +181,8 @@ def time_phases(preset: str, repeats: int) -> dict[str, dict[str, float]]:
             "transitions_per_s": transitions / seconds,
             "field_evals_per_transition": evals / max(cfg.horizon, 1) if phase != "generator" else 0.0,
             "gflops": flops / seconds / 1e9,
+            # The controller phases also run the frozen dynamics: their ceiling is the controller's, an upper bound.
+            "gemm_ceiling_gflops": ceilings[phase],
         }
     return results
 
@@ -281,14 +323,18 @@ def main() -> None:
     peak = matmul_peak_gflops()
     report = {"threads": args.threads, "matmul_peak_gflops": peak, "presets": {}}
     print(f"fp32 matmul peak ({args.threads} threads): {peak:.0f} GFLOP/s")
-    print(f"{'preset':8} {'phase':10} {'ms/iter':>9} {'transitions/s':>14} {'evals/trans':>11} {'GFLOP/s':>8} {'% peak':>7}")
+    print(
+        f"{'preset':8} {'phase':10} {'ms/iter':>9} {'transitions/s':>14} {'evals/trans':>11} {'GFLOP/s':>8} {'% peak':>7} "
+        f"{'GEMMs alone, % peak':>20}"
+    )
     for preset in args.presets:
         phases = time_phases(preset, args.repeats)
         report["presets"][preset] = phases
         for phase, r in phases.items():
             print(
                 f"{preset:8} {phase:10} {1e3 * r['seconds_per_iteration']:9.1f} {r['transitions_per_s']:14,.0f} "
-                f"{r['field_evals_per_transition']:11.1f} {r['gflops']:8.1f} {100 * r['gflops'] / peak:6.0f}%"
+                f"{r['field_evals_per_transition']:11.1f} {r['gflops']:8.1f} {100 * r['gflops'] / peak:6.0f}% "
+                f"{100 * r['gemm_ceiling_gflops'] / peak:19.0f}%"
             )
     latency = predict_latency()
     report["predict"] = latency

@@ -13,7 +13,9 @@ For the one-model RMBIL fits of one env and number of demonstrations in a harnes
 * **ensembles**: the mean clipped action of all fits and of every pair (``sb3_rmbil.RMBILEnsemble.from_members``).
 
 With ``--members``, the run's ``rmbil`` fits are ensembles (``--set rmbil.n_members=N``): it rates each member alone
-and the ensemble on the tuning stream (``ensemble_members_<env>_n<demos>.md``).
+and the ensemble on the tuning stream (``ensemble_members_<env>_n<demos>.md``). With ``--singles`` it only rates each
+single fit on the tuning stream, beside its harness return (``single_fits_<env>_n<demos>.md``): the comparison with
+ensemble members alone, which are single fits of the same seeds.
 
 Returns are on the tuning stream (:data:`benchmarks.seeds.TUNE_EVAL_SEED`), never the harness's evaluation stream;
 the fits' harness returns are read from the run's cells. Run::
@@ -177,6 +179,33 @@ def ensemble_members(run: Path, env_id: str, n_demos: int, episodes: int = 20) -
     return dict(env_id=env_id, n_demos=n_demos, run=str(run), cells=out)
 
 
+def single_fits(run: Path, env_id: str, n_demos: int, episodes: int = 20) -> dict:
+    """Each single ``rmbil`` fit ``n<n_demos>_s*`` of ``run`` on the tuning stream, beside its harness return."""
+    fit_root, names = _finished_fits(run, env_id, n_demos)
+    out = {}
+    for name in names:
+        model = RMBIL.load(fit_root / name / "rmbil.zip", device="cpu")
+        returns, _ = evaluate_returns(model.policy, env_id, episodes, TUNE_EVAL_SEED)
+        cell = json.loads((run / "demos" / "cells" / env_tag(env_id) / "rmbil" / f"{name}.json").read_text())
+        variant = next(v for k, v in cell["variants"].items() if k in ("rmbil", f"rmbil[K={model.config.gain:g}]"))
+        out[name] = dict(tuning=_normalized_mean(env_id, returns), harness=_normalized_mean(env_id, variant["returns"]))
+    return dict(env_id=env_id, n_demos=n_demos, run=str(run), fits=out)
+
+
+def singles_to_markdown(result: dict) -> str:
+    """:func:`single_fits` as a Markdown table."""
+    lines = [
+        f"# Single RMBIL fits: {result['env_id']}, {result['n_demos']} demonstrations (`{result['run']}`)",
+        "",
+        "Normalized return: the tuning stream (20 episodes) and the harness's evaluation stream (its cells).",
+        "",
+        "| fit | tuning stream | harness |",
+        "|---|---|---|",
+    ]
+    lines += [f"| {name} | {row['tuning']:.3f} | {row['harness']:.3f} |" for name, row in result["fits"].items()]
+    return "\n".join(lines) + "\n"
+
+
 def members_to_markdown(result: dict) -> str:
     """:func:`ensemble_members` as a Markdown table."""
     lines = [
@@ -225,16 +254,21 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--episodes", type=int, default=20, help="tuning-stream episodes per policy")
     p.add_argument("--out", type=Path, default=None, help="output folder (default: the run folder)")
     p.add_argument("--members", action="store_true", help="the run's rmbil fits are ensembles: rate each member")
+    p.add_argument("--singles", action="store_true", help="only rate each single fit on the tuning stream")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     out = args.out or args.run
-    stem = out / f"{'ensemble_members' if args.members else 'seed_failure'}_{env_tag(args.env)}_n{args.demos}"
+    kind = "ensemble_members" if args.members else "single_fits" if args.singles else "seed_failure"
+    stem = out / f"{kind}_{env_tag(args.env)}_n{args.demos}"
     for suffix in (".json", ".md"):
         if stem.with_suffix(suffix).exists():
             raise SystemExit(f"{stem.with_suffix(suffix)} exists; remove it or pass another --out.")
     if args.members:
         result = ensemble_members(args.run, args.env, args.demos, args.episodes)
         table = members_to_markdown(result)
+    elif args.singles:
+        result = single_fits(args.run, args.env, args.demos, args.episodes)
+        table = singles_to_markdown(result)
     else:
         result = analyse(args.run, args.env, args.demos, args.episodes)
         table = to_markdown(result)

@@ -5,12 +5,14 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from benchmarks import experiments
 from benchmarks.ablations import seed_failure
 from benchmarks.harness import config as hconfig
 from benchmarks.seeds import MEMBER_SEED_STRIDE
+from sb3_rmbil import demos
 from tests.harness_settings import TINY_RMBIL
 
 
@@ -69,3 +71,12 @@ def test_members_mode_rates_each_member_of_ensemble_fits(tmp_path_factory) -> No
     result = json.loads((run_dir / "ensemble_members_Hopper-v4_n1.json").read_text())
     assert list(result["cells"]["n1_s0"]["members"]) == ["0", str(MEMBER_SEED_STRIDE)]
     assert "| n1_s0 |" in (run_dir / "ensemble_members_Hopper-v4_n1.md").read_text()
+
+
+def test_singles_rate_each_fit_beside_its_harness_return(tiny_run: Path, tmp_path: Path) -> None:
+    seed_failure.main(["--run", str(tiny_run), "--demos", "1", "--episodes", "1", "--singles", "--out", str(tmp_path)])
+    result = json.loads((tmp_path / "single_fits_Hopper-v4_n1.json").read_text())
+    cell = json.loads((tiny_run / "demos" / "cells" / "Hopper-v4" / "rmbil" / "n1_s0.json").read_text())
+    harness = next(iter(cell["variants"].values()))["returns"]
+    assert result["fits"]["n1_s0"]["harness"] == pytest.approx(float(np.mean(demos.normalize_return("Hopper-v4", harness))))
+    assert "| n1_s0 |" in (tmp_path / "single_fits_Hopper-v4_n1.md").read_text()
