@@ -135,3 +135,9 @@ def test_an_ensemble_of_goal_models_acts_on_dict_observations(tmp_path) -> None:
     np.testing.assert_allclose(action, np.mean(members, axis=0), atol=1e-6)
     loaded = RMBILEnsemble.load(ensemble.save(tmp_path / "e.zip"))
     np.testing.assert_array_equal(loaded.policy.predict(obs, deterministic=True)[0], action)
+
+
+def test_from_parts_keeps_the_goal_space(fetch_model: RMBIL) -> None:
+    """MBIL on a goal model's Neural ODE: the new model takes the same Dict observations."""
+    mbil = RMBIL.from_parts(demos.load(ENV, 3), dynamics_from=fetch_model, sigma_x=0.0, **QUICK)
+    assert mbil.goal_space == fetch_model.goal_space and isinstance(mbil.policy, goals.GoalConditionedPolicy)
