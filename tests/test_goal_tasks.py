@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -14,11 +11,7 @@ from sb3_rmbil import demos, experts, goal_tasks
 
 pytest.importorskip("gymnasium_robotics")
 
-try:
-    from benchmarks.experts import make_demos
-except ImportError:  # plain `pytest` without the repo root on sys.path
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    from benchmarks.experts import make_demos
+from benchmarks.experts import make_demos
 
 TASKS = sorted(goal_tasks.GOAL_TASKS)
 

@@ -15,19 +15,8 @@ from sb3_rmbil import RMBIL, demos, goals
 pytest.importorskip("gymnasium_robotics")
 
 ENV = "FetchReach-v2"
-#: One short epoch per phase: these tests check the plumbing, not the quality (benchmarks do that).
-QUICK = dict(
-    dynamics_hidden=(32, 32),
-    controller_hidden=(32, 32),
-    generator_hidden=(32, 32),
-    latent_dim=2,
-    horizon=5,
-    windows_per_epoch=256,
-    dynamics_epochs=1,
-    controller_epochs=1,
-    robust_epochs=1,
-    generator_epochs=1,
-)
+#: The tiny preset with one short epoch per phase: these tests check the plumbing, not the quality (benchmarks do).
+QUICK = dict(preset="tiny", windows_per_epoch=256, dynamics_epochs=1, controller_epochs=1, robust_epochs=1, generator_epochs=1)
 
 
 @pytest.fixture(scope="module")

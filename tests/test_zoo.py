@@ -2,21 +2,13 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
 
+from benchmarks.experts import make_demos
 from sb3_rmbil import demos, experts, zoo
-
-try:
-    from benchmarks.experts import make_demos
-except ImportError:  # plain `pytest` without the repo root on sys.path
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    from benchmarks.experts import make_demos
 
 TASKS = sorted(zoo.ZOO)
 
