@@ -63,7 +63,11 @@ def _random_return(env_id: str, episodes: int, seed: int) -> float:
     venv = _venv(env_id, seed)
     venv.action_space.seed(seed)
     returns, _ = evaluate_policy(
-        RandomPolicy(venv.observation_space, venv.action_space), venv, n_eval_episodes=episodes, return_episode_rewards=True
+        RandomPolicy(venv.observation_space, venv.action_space),
+        venv,
+        n_eval_episodes=episodes,
+        return_episode_rewards=True,
+        warn=False,
     )
     return float(np.mean(returns))
 
