@@ -112,16 +112,21 @@ def test_demos_follow_env_from_recorded_seeds(env_id: str, kind: str) -> None:
         np.testing.assert_allclose(rew, arrays["rews"][1, t], rtol=1e-5, atol=1e-5)
 
 
-@pytest.mark.parametrize("env_id,kind", ENV_KIND)
+@pytest.mark.parametrize("env_id,kind", [(env_id, kind) for env_id in demos.shipped_envs() for kind in demos.KINDS])
 def test_first_episodes_regenerate_bit_for_bit(env_id: str, kind: str) -> None:
-    arrays = demos.load_arrays(env_id, kind)
-    env = gym.make(env_id)
-    seed = int(arrays["seeds"][0])
-    obs, acts, rews, full = make_demos.rollout_episode(env, experts.load(env_id), seed, kind)
-    assert full
-    np.testing.assert_array_equal(obs, arrays["obs"][0])
-    np.testing.assert_array_equal(acts, arrays["acts"][0])
-    np.testing.assert_array_equal(rews, arrays["rews"][0])
+    """Every shipped env: the TRPO experts', the zoo's and the goal tasks' (``DictObs``, one array per key)."""
+    first = demos.load(env_id, 1, kind=kind)[0]
+    seed = int(demos.load_arrays(env_id, kind)["seeds"][0])
+    obs, acts, rews, success = make_demos.rollout_episode(gym.make(env_id), experts.load(env_id), seed, kind)
+    assert success
+    if isinstance(obs, dict):
+        assert set(obs) == set(first.obs.keys())
+        for key in obs:
+            np.testing.assert_array_equal(obs[key], first.obs.get(key))
+    else:
+        np.testing.assert_array_equal(obs, first.obs)
+    np.testing.assert_array_equal(acts, first.acts)
+    np.testing.assert_array_equal(rews, first.rews)
 
 
 @pytest.mark.parametrize("env_id", SHIPPED)

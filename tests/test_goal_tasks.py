@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import gymnasium as gym
-import numpy as np
 import pytest
 from imitation.data import types
 
@@ -26,20 +25,14 @@ def test_every_task_has_demonstrations_an_expert_and_success_rates() -> None:
 
 @pytest.mark.parametrize("env_id", TASKS)
 @pytest.mark.parametrize("kind", list(demos.KINDS))
-def test_demonstrations_are_dict_observations_that_regenerate_bit_for_bit(env_id: str, kind: str) -> None:
+def test_demonstrations_are_dict_observations_of_the_envs_shapes(env_id: str, kind: str) -> None:
+    """(That they regenerate bit for bit is ``tests/test_demos.py``'s, for every shipped env.)"""
     env = gym.make(env_id)
     first = demos.load(env_id, 1, kind=kind)[0]
     assert isinstance(first.obs, types.DictObs) and set(first.obs.keys()) == {"observation", "achieved_goal", "desired_goal"}
     for key, space in env.observation_space.spaces.items():
         assert first.obs.get(key).shape == (env.spec.max_episode_steps + 1, space.shape[0])
     assert first.acts.shape == (env.spec.max_episode_steps, env.action_space.shape[0])
-    seed = int(demos.load_arrays(env_id, kind)["seeds"][0])
-    obs, acts, rews, success = make_demos.rollout_episode(env, experts.load(env_id), seed, kind)
-    assert success
-    for key in obs:
-        np.testing.assert_array_equal(obs[key], first.obs.get(key))
-    np.testing.assert_array_equal(acts, first.acts)
-    np.testing.assert_array_equal(rews, first.rews)
 
 
 def test_rejected_push_episodes_are_failures() -> None:

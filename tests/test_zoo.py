@@ -41,20 +41,6 @@ def test_expert_matches_its_reference_return(env_id: str) -> None:
     assert ref["min"] - 0.05 * abs(ref["mean"]) <= total <= ref["max"] + 0.05 * abs(ref["mean"])
 
 
-@pytest.mark.parametrize("env_id", TASKS)
-@pytest.mark.parametrize("kind", list(demos.KINDS))
-def test_first_episode_regenerates_bit_for_bit(env_id: str, kind: str) -> None:
-    arrays = demos.load_arrays(env_id, kind)
-    first = demos.load(env_id, 1, kind=kind)[0]
-    obs, acts, rews, success = make_demos.rollout_episode(
-        gym.make(env_id), experts.load(env_id), int(arrays["seeds"][0]), kind
-    )
-    assert success
-    np.testing.assert_array_equal(obs, first.obs)
-    np.testing.assert_array_equal(acts, first.acts)
-    np.testing.assert_array_equal(rews, first.rews)
-
-
 def test_episodes_of_different_lengths_lose_their_padding() -> None:
     """MountainCar's demonstrations end at the goal: ``load`` cuts each one to its own length."""
     arrays = demos.load_arrays("MountainCarContinuous-v0", "deterministic")
