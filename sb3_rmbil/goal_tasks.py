@@ -25,66 +25,45 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch as th
-from stable_baselines3.common.policies import BasePolicy
 
 from sb3_rmbil.registry import Registry
+from sb3_rmbil.zoo import AnalyticExpert
 
 Obs = dict[str, np.ndarray]
 
 
-def _make(env_id: str) -> gym.Env:
-    try:
-        return gym.make(env_id)
-    except gym.error.Error as err:  # NameNotFound / NamespaceNotFound without gymnasium-robotics
-        raise ImportError(f'{env_id} comes from gymnasium-robotics: pip install "sb3_rmbil[robotics]" ({err})') from None
-
-
-class ScriptedGoalExpert(BasePolicy):
+class ScriptedGoalExpert(AnalyticExpert):
     """A scripted controller over a goal-conditioned ``Dict`` observation: ``u = clip(mean + noise_std * eps)``.
 
-    Subclasses implement :meth:`mean_action` for one observation (numpy).
+    The zoo's :class:`~sb3_rmbil.zoo.AnalyticExpert` (noise, ``sample``), with the controller in numpy on one
+    observation: subclasses implement :meth:`mean_action` for one dict observation.
 
     Args:
         env_id: The gymnasium-robotics id whose spaces the policy takes.
         noise_std: Standard deviation of the Gaussian exploration noise.
     """
 
-    def __init__(self, env_id: str, noise_std: float) -> None:
-        env = _make(env_id)
-        super().__init__(env.observation_space, env.action_space)
-        self._setup(env)
-        env.close()
-        self.env_id = env_id
-        self.noise_std = float(noise_std)
+    @staticmethod
+    def _make_env(env_id: str) -> gym.Env:
+        try:
+            return gym.make(env_id)
+        except gym.error.Error as err:  # NameNotFound / NamespaceNotFound without gymnasium-robotics
+            raise ImportError(f'{env_id} comes from gymnasium-robotics: pip install "sb3_rmbil[robotics]" ({err})') from None
 
-    def _setup(self, env: gym.Env) -> None:
-        """Reads what the controller needs from the env (the maze map); nothing by default."""
-
-    def mean_action(self, obs: Obs) -> np.ndarray:
+    def mean_action(self, obs: Obs) -> np.ndarray:  # type: ignore[override]
         """The controller's action for one observation (before clipping)."""
         raise NotImplementedError
 
-    def _batch_mean(self, obs: Obs) -> np.ndarray:
-        n = len(next(iter(obs.values())))
-        return np.stack([self.mean_action({k: v[i] for k, v in obs.items()}) for i in range(n)]).astype(np.float32)
-
-    def _predict(self, observation: Any, deterministic: bool = False) -> th.Tensor:
+    def _batch_mean(self, observation: Any) -> th.Tensor:
         obs = {k: v.detach().cpu().double().numpy() for k, v in observation.items()}
-        action = th.as_tensor(self._batch_mean(obs))
-        if not deterministic:
-            action = action + self.noise_std * th.randn_like(action)
-        return action
+        n = len(next(iter(obs.values())))
+        means = [self.mean_action({k: v[i] for k, v in obs.items()}) for i in range(n)]
+        return th.as_tensor(np.stack(means).astype(np.float32))
 
-    def distribution_params(self, observation: Obs) -> tuple[np.ndarray, np.ndarray]:
+    def distribution_params(self, observation: Obs) -> tuple[np.ndarray, np.ndarray]:  # type: ignore[override]
         """Mean action and noise standard deviation for one observation."""
         mean = np.asarray(self.mean_action(observation), dtype=np.float32)
         return mean, np.full_like(mean, self.noise_std)
-
-    def sample(self, observation: Obs, rng: np.random.Generator, clip: bool = True) -> np.ndarray:
-        """An action with Gaussian noise drawn from ``rng``, clipped to the action space by default."""
-        mean, std = self.distribution_params(observation)
-        action = mean + std * rng.standard_normal(mean.shape).astype(np.float32)
-        return np.clip(action, self.action_space.low, self.action_space.high) if clip else action
 
 
 class FetchReachExpert(ScriptedGoalExpert):

@@ -48,18 +48,30 @@ class AnalyticExpert(BasePolicy):
     """
 
     def __init__(self, env_id: str, noise_std: float) -> None:
-        env = gym.make(env_id)
+        env = self._make_env(env_id)
         super().__init__(env.observation_space, env.action_space)
+        self._setup(env)
         env.close()
         self.env_id = env_id
         self.noise_std = float(noise_std)
+
+    @staticmethod
+    def _make_env(env_id: str) -> gym.Env:
+        return gym.make(env_id)
+
+    def _setup(self, env: gym.Env) -> None:
+        """Reads what the controller needs from the env (nothing by default)."""
 
     def mean_action(self, obs: th.Tensor) -> th.Tensor:
         """The controller's action for raw observations ``(batch, obs_dim)`` (before clipping)."""
         raise NotImplementedError
 
+    def _batch_mean(self, observation: th.Tensor) -> th.Tensor:
+        """The controller's actions for the batch ``_predict`` receives."""
+        return self.mean_action(observation.float())
+
     def _predict(self, observation: th.Tensor, deterministic: bool = False) -> th.Tensor:
-        action = self.mean_action(observation.float())
+        action = self._batch_mean(observation)
         if not deterministic:
             action = action + self.noise_std * th.randn_like(action)
         return action

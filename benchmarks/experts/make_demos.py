@@ -38,7 +38,7 @@ from sb3_rmbil.experts import ExpertPolicy
 from sb3_rmbil.goal_tasks import GOAL_TASKS, ScriptedGoalExpert, is_success
 from sb3_rmbil.zoo import ZOO, AnalyticExpert
 
-Expert = ExpertPolicy | AnalyticExpert | ScriptedGoalExpert
+Expert = ExpertPolicy | AnalyticExpert  # a ScriptedGoalExpert is an AnalyticExpert
 
 N_EPISODES = 50
 EVAL_SEED = 10_000
@@ -241,8 +241,8 @@ def generate(env_id: str, n_episodes: int = N_EPISODES) -> tuple[dict[str, dict[
             n_rejected=len(rejected),
         )
     returns = reference_stats(env_id, policy, n_episodes)
-    if isinstance(policy, (AnalyticExpert, ScriptedGoalExpert)):
-        algo = "analytic" if isinstance(policy, AnalyticExpert) else "scripted"
+    if isinstance(policy, AnalyticExpert):
+        algo = "scripted" if isinstance(policy, ScriptedGoalExpert) else "analytic"
         expert_info = dict(algo=algo, controller=type(policy).__name__, noise_std=policy.noise_std)
     else:
         meta = experts.metadata(env_id)
