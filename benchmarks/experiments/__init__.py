@@ -35,6 +35,7 @@ from benchmarks.experiments.robustness import run_robustness
 from benchmarks.harness.cells import check_env, n_shipped
 from benchmarks.harness.config import HarnessConfig, UsageError
 from benchmarks.harness.storage import open_run
+from sb3_rmbil import goal_tasks
 from sb3_rmbil.registry import Registry
 
 __all__ = ["EXPERIMENTS", "run_experiments"]
@@ -57,8 +58,9 @@ def run_experiments(
     """Runs the requested experiments in order (demos, robustness, dynamics) and returns their summary paths.
 
     Raises:
-        UsageError: For an unknown experiment, an env without shipped demonstrations (or expert where needed), or a
-            number of demonstrations above what is shipped.
+        UsageError: For an unknown experiment, an env without shipped demonstrations (or expert where needed), a
+            number of demonstrations above what is shipped, or a goal-conditioned task with another experiment than
+            demos or with GAIL.
         RunSettingsError: If a resumed run folder has other settings.
     """
     try:
@@ -68,6 +70,14 @@ def run_experiments(
     need_expert = "robustness" in experiments or "dart" in methods
     for env_id in envs:
         check_env(env_id, need_expert=need_expert)
+        if env_id in goal_tasks.GOAL_TASKS:
+            if set(experiments) != {"demos"}:
+                raise UsageError(f"{env_id} is a goal-conditioned task: the harness runs only the demos experiment on it.")
+            if "gail" in methods:
+                raise UsageError(
+                    f"{env_id} is a goal-conditioned task, which the harness's GAIL does not run (Dict observations); "
+                    "leave gail out of --methods."
+                )
         shipped = n_shipped(env_id, config.demo_kind)
         wanted = (list(n_demos_list) if "demos" in experiments else []) + (
             [config.robust_demos] if "robustness" in experiments else []

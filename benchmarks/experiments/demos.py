@@ -74,7 +74,8 @@ def _cells(root: Path) -> list[dict[str, Any]]:
 
 
 def summarize_demos(config: HarnessConfig) -> dict[str, Path]:
-    """Writes ``demos/returns.csv``, ``demos/table.md`` and ``demos/plot.png`` from every demos cell of the run."""
+    """Writes ``demos/returns.csv``, ``demos/table.md`` and ``demos/plot.png`` from every demos cell of the run, and
+    ``demos/success.png`` (success rate against demonstrations) when it has goal-conditioned tasks."""
     root = config.run_dir / "demos"
     cells = _cells(root)
     if not cells:
@@ -83,8 +84,9 @@ def summarize_demos(config: HarnessConfig) -> dict[str, Path]:
     for c in cells:
         for variant, res in c["variants"].items():
             normalized = demos.normalize_return(c["env_id"], res["returns"], "honoured")
-            for i, (ret, length, norm) in enumerate(
-                zip(res["returns"], res["lengths"], np.atleast_1d(normalized), strict=True)
+            successes = res.get("successes", [None] * len(res["returns"]))  # goal-conditioned tasks only
+            for i, (ret, length, norm, success) in enumerate(
+                zip(res["returns"], res["lengths"], np.atleast_1d(normalized), successes, strict=True)
             ):
                 records.append(
                     dict(
@@ -97,6 +99,7 @@ def summarize_demos(config: HarnessConfig) -> dict[str, Path]:
                         episode=i,
                         eval_seed=c["eval_seed"],
                         **{"return": ret, "length": length, "normalized": float(norm)},
+                        **({} if success is None else {"success": bool(success)}),
                     )
                 )
     paths = dict(csv=root / "returns.csv", table=root / "table.md", plot=root / "plot.png")
@@ -104,6 +107,9 @@ def summarize_demos(config: HarnessConfig) -> dict[str, Path]:
     rows = aggregate(cells, records, group=("env_id", "variant", "n_demos"))
     replace_file(paths["table"], demos_markdown(rows))
     plotting.plot_demos(rows, paths["plot"])
+    if any("success_mean" in r for r in rows):
+        paths["success_plot"] = root / "success.png"
+        plotting.plot_demos([r for r in rows if "success_mean" in r], paths["success_plot"], metric="success")
     gail = _gail_infos(config)
     if gail:
         paths["gail_curve"] = root / "gail_curve.png"

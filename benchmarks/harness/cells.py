@@ -156,10 +156,11 @@ def evaluate_variants(
     ignore_termination: bool = False,
     max_episode_steps: int | None = None,
 ) -> dict[str, dict[str, list]]:
-    """Per-episode returns and lengths of each of ``learner``'s variants (same initial states for all)."""
+    """Per-episode returns and lengths (and on a goal-conditioned task successes) of each of ``learner``'s variants
+    (same initial states for all)."""
     out = {}
     for name, policy in learner.variants(purpose):
-        returns, lengths = M.evaluate_returns(
+        out[name] = M.evaluate_episodes(
             policy,
             env_id,
             episodes,
@@ -168,5 +169,4 @@ def evaluate_variants(
             max_episode_steps=max_episode_steps,
             n_envs=config.eval_envs,
         )
-        out[name] = dict(returns=returns, lengths=lengths)
     return out

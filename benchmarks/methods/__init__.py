@@ -24,7 +24,13 @@ from typing import Any
 from benchmarks.methods.base import Learner
 from benchmarks.methods.bc import BCLearner
 from benchmarks.methods.dart import DARTLearner
-from benchmarks.methods.evaluation import env_spaces, evaluate_returns, predict_latency_us, random_policy
+from benchmarks.methods.evaluation import (
+    env_spaces,
+    evaluate_episodes,
+    evaluate_returns,
+    predict_latency_us,
+    random_policy,
+)
 from benchmarks.methods.gail import GAILLearner
 from benchmarks.methods.rmbil import MBILLearner, RMBILLearner
 from sb3_rmbil.registry import Registry
@@ -33,6 +39,7 @@ __all__ = [
     "METHODS",
     "Learner",
     "env_spaces",
+    "evaluate_episodes",
     "evaluate_returns",
     "get_method",
     "make_learner",

@@ -21,6 +21,8 @@ from benchmarks.methods.base import Learner
 from benchmarks.methods.evaluation import env_spaces
 from benchmarks.methods.policies import (
     EnsemblePolicy,
+    behind_space,
+    flat_part,
     load_policy_state,
     make_ensemble,
     make_policy,
@@ -28,6 +30,7 @@ from benchmarks.methods.policies import (
     save_policy_state,
 )
 from benchmarks.seeds import MEMBER_SEED_STRIDE
+from sb3_rmbil import goals
 from sb3_rmbil.registry import Registry
 
 #: Every BC setting with its default (``BCLearner.defaults``). ``loss``, ``l2_weight``, ``n_epochs`` and ``n_members``
@@ -78,14 +81,24 @@ LOSSES: Registry[Callable[[dict[str, Any]], Any]] = Registry(
 )
 
 
-def split_heldout(demos: Sequence[types.Trajectory], fraction: float) -> tuple[list[types.Trajectory], np.ndarray, np.ndarray]:
+def as_float32(obs: np.ndarray | types.DictObs) -> np.ndarray | types.DictObs:
+    """Observations as float32: an array, or every array of a ``DictObs``."""
+    if isinstance(obs, types.DictObs):
+        return obs.map_arrays(lambda a: np.asarray(a, dtype=np.float32))
+    return np.asarray(obs, dtype=np.float32)
+
+
+def split_heldout(
+    demos: Sequence[types.Trajectory], fraction: float
+) -> tuple[list[types.Trajectory], np.ndarray | types.DictObs, np.ndarray]:
     """Splits demonstrations into a training part and held-out states.
 
     With two or more trajectories, the last ``max(1, round(fraction * n))`` (at most ``n - 1``) are held out whole;
     with one, its last ``fraction`` of the steps.
 
     Returns:
-        ``(training trajectories, held-out observations, held-out recorded actions)``.
+        ``(training trajectories, held-out observations, held-out recorded actions)``; the observations are a
+        ``DictObs`` when the trajectories' are.
 
     Raises:
         ValueError: For a fraction outside (0, 1) or a trajectory too short to split.
@@ -96,7 +109,7 @@ def split_heldout(demos: Sequence[types.Trajectory], fraction: float) -> tuple[l
     if len(demos) >= 2:
         n_held = min(max(1, round(fraction * len(demos))), len(demos) - 1)
         train, held = demos[:-n_held], demos[-n_held:]
-        obs = np.concatenate([np.asarray(t.obs[:-1], dtype=np.float32) for t in held])
+        obs = as_float32(types.concatenate_maybe_dictobs([t.obs[:-1] for t in held]))
         acts = np.concatenate([np.asarray(t.acts, dtype=np.float32) for t in held])
         return train, obs, acts
     (traj,) = demos
@@ -105,7 +118,7 @@ def split_heldout(demos: Sequence[types.Trajectory], fraction: float) -> tuple[l
         raise ValueError("a single demonstration needs at least 2 steps to hold some out.")
     k = min(max(1, int(round(T * (1 - fraction)))), T - 1)
     train = [types.Trajectory(obs=traj.obs[: k + 1], acts=traj.acts[:k], infos=None, terminal=False)]
-    return train, np.asarray(traj.obs[k:T], dtype=np.float32), np.asarray(traj.acts[k:], dtype=np.float32)
+    return train, as_float32(traj.obs[k:T]), np.asarray(traj.acts[k:], dtype=np.float32)
 
 
 def action_mse(policy: BasePolicy, obs: np.ndarray, acts: np.ndarray) -> float:
@@ -156,8 +169,12 @@ def train_bc(
     without any environment return. The statistics of the input normalization are those of the training part. Every
     member trains on the same data; only its initialisation and batch order (its seed) differ.
 
+    On a goal-conditioned ``Dict`` space the policy is trained on RMBIL's flat state ``[observation, desired_goal]``
+    (:func:`sb3_rmbil.goals.flatten`) and returned behind the ``Dict`` space (:func:`behind_space`), so BC sees what
+    RMBIL sees and ``predict`` takes the env's dict observations.
+
     Args:
-        demos: Trajectories to clone.
+        demos: Trajectories to clone (``DictObs`` observations on a goal-conditioned space).
         observation_space: Env observation space.
         action_space: Env action space.
         seed: Seed of the initialisation and of the batch sampling (member ``m``: ``seed + m * MEMBER_SEED_STRIDE``).
@@ -176,6 +193,11 @@ def train_bc(
     n_members = int(settings.get("n_members", 1))
     if n_members < 1:
         raise ValueError(f"n_members must be at least 1, got {n_members}")
+    if isinstance(observation_space, gym.spaces.Dict):
+        demos, env_space = goals.flatten_demonstrations(list(demos), goals.check_goal_space(observation_space), False)
+        fit = train_bc(demos, goals.flat_space(env_space), action_space, seed, settings, logger, progress_bar)
+        fit.policy = behind_space(fit.policy, env_space)
+        return fit
     fraction = float(settings["validation_fraction"])
     train, val_obs, val_acts = split_heldout(demos, fraction) if fraction > 0 else (list(demos), None, None)
     transitions = rollout.flatten_trajectories(train)
@@ -278,13 +300,14 @@ class BCLearner(Learner):
         return info
 
     def save(self, directory: str | Path) -> None:
-        """Writes ``policy.pt`` (the state dict)."""
-        save_policy_state(self.policy, Path(directory) / "policy.pt")
+        """Writes ``policy.pt`` (the state dict of the policy on the flat state)."""
+        save_policy_state(flat_part(self.policy), Path(directory) / "policy.pt")
 
     def _load(self, directory: Path, env_id: str) -> None:
-        obs_space, act_space, _ = env_spaces(env_id)
+        env_space, act_space, _ = env_spaces(env_id)
+        obs_space = goals.flat_space(env_space) if isinstance(env_space, gym.spaces.Dict) else env_space
         state = read_policy_state(directory / "policy.pt")
         # The file says what it holds (fits written before ``n_members`` existed have no such setting).
         n_members = len({k.split(".")[1] for k in state if k.startswith("members.")})
         fresh = make_ensemble(obs_space, act_space, n_members) if n_members else make_policy(obs_space, act_space, "demo")
-        self._policy = load_policy_state(fresh, state)
+        self._policy = behind_space(load_policy_state(fresh, state), env_space)

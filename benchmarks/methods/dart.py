@@ -35,7 +35,7 @@ from imitation.data.wrappers import RolloutInfoWrapper
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
-from benchmarks.methods.bc import BC_DEFAULTS, BCLearner, split_heldout, train_bc
+from benchmarks.methods.bc import BC_DEFAULTS, BCLearner, as_float32, split_heldout, train_bc
 from benchmarks.methods.evaluation import env_spaces
 from sb3_rmbil import experts
 
@@ -71,6 +71,15 @@ def covariance_factor(cov: np.ndarray) -> np.ndarray:
     return vectors * np.sqrt(np.clip(values, 0.0, None))
 
 
+def _rows(obs: np.ndarray | types.DictObs | dict[str, np.ndarray]) -> np.ndarray:
+    """Observations as one 2-D array (a dict's or ``DictObs``'s arrays side by side, in key order): what the
+    alignment of :func:`collect_noisy` compares."""
+    if isinstance(obs, (dict, types.DictObs)):
+        get = obs.__getitem__ if isinstance(obs, dict) else obs.get
+        return np.concatenate([np.asarray(get(k)) for k in sorted(obs.keys())], axis=-1)
+    return np.asarray(obs)
+
+
 class NoisyExpert:
     """A policy callable for ``imitation.data.rollout``: the expert's clean action plus ``N(0, Sigma)``, clipped.
 
@@ -90,7 +99,7 @@ class NoisyExpert:
         self.low, self.high = action_space.low, action_space.high
         self.rng = rng
         self.queries = 0
-        self.observations: list[np.ndarray] = []
+        self.observations: list[np.ndarray | types.DictObs] = []
         self.labels: list[np.ndarray] = []
 
     def __call__(
@@ -100,16 +109,23 @@ class NoisyExpert:
         del states, episode_starts
         clean, _ = self.expert.predict(observations, deterministic=True)
         clean = np.asarray(clean, dtype=np.float64)
-        self.queries += len(observations)
-        self.observations.append(np.array(observations, copy=True))
+        self.queries += len(clean)
+        self.observations.append(
+            types.DictObs({k: np.array(v, copy=True) for k, v in observations.items()})
+            if isinstance(observations, dict)
+            else np.array(observations, copy=True)
+        )
         self.labels.append(clean.copy())
         noise = self.rng.standard_normal(clean.shape) @ self.factor.T
         return np.clip(clean + noise, self.low, self.high).astype(np.float32), None
 
 
-def expert_actions(expert: BasePolicy, observations: np.ndarray, batch: int = 4096) -> np.ndarray:
-    """The expert's clean actions on ``observations`` (``(N, obs_dim)``)."""
-    out = [expert.predict(observations[i : i + batch], deterministic=True)[0] for i in range(0, len(observations), batch)]
+def expert_actions(expert: BasePolicy, observations: np.ndarray | types.DictObs, batch: int = 4096) -> np.ndarray:
+    """The expert's clean actions on ``observations`` (``(N, obs_dim)``, or a ``DictObs`` of ``N``)."""
+    out = [
+        expert.predict(types.maybe_unwrap_dictobs(observations[i : i + batch]), deterministic=True)[0]
+        for i in range(0, len(observations), batch)
+    ]
     return np.concatenate(out).astype(np.float32)
 
 
@@ -130,16 +146,18 @@ def collect_noisy(
     """
     noisy = NoisyExpert(expert, cov, venv.action_space, rng)
     trajs = rollout.generate_trajectories(noisy, venv, rollout.make_sample_until(min_episodes=n_episodes), rng=rng)
-    log_obs, log_labels = np.concatenate(noisy.observations), np.concatenate(noisy.labels)
-    start_of = {row.tobytes(): i for i, row in enumerate(log_obs)}  # reset states are continuous draws: unique
+    log_obs, log_labels = types.concatenate_maybe_dictobs(noisy.observations), np.concatenate(noisy.labels)
+    log_rows = _rows(log_obs)
+    start_of = {row.tobytes(): i for i, row in enumerate(log_rows)}  # reset states are continuous draws: unique
     labelled = []
     for traj in trajs:  # imitation shuffles the finished episodes: find each one's steps in the query log
-        i, T = start_of[np.asarray(traj.obs[0], dtype=log_obs.dtype).tobytes()], len(traj.acts)
-        if not np.array_equal(log_obs[i : i + T], traj.obs[:-1]):
+        steps = _rows(traj.obs[:-1]).astype(log_rows.dtype, copy=False)
+        i, T = start_of.get(steps[0].tobytes(), -1), len(traj.acts)
+        if i < 0 or not np.array_equal(log_rows[i : i + T], steps):
             raise RuntimeError("DART: could not align the rollout with the expert's query log.")
         labelled.append(
             types.Trajectory(
-                obs=np.asarray(traj.obs, dtype=np.float32),
+                obs=as_float32(traj.obs),
                 acts=log_labels[i : i + T].astype(np.float32),
                 infos=None,
                 terminal=traj.terminal,
@@ -209,7 +227,7 @@ def run_dart(
     newest: list[types.Trajectory] = []
     for k in range(rounds):
         policy = fit_policy(data, k)
-        learner = np.asarray(policy.predict(held_obs, deterministic=True)[0], dtype=np.float64)
+        learner = np.asarray(policy.predict(types.maybe_unwrap_dictobs(held_obs), deterministic=True)[0], dtype=np.float64)
         cov = estimate_noise_covariance(learner, held_labels, noise_scale)
         heldout_mse = float(np.mean((learner - held_labels) ** 2))
         data = list(demos) if k == 0 else data + newest  # the held-out batch joins the training data
@@ -220,7 +238,7 @@ def run_dart(
             venv.close()
         result.expert_queries += queries
         result.env_steps += steps
-        held_obs = np.concatenate([t.obs[:-1] for t in newest])
+        held_obs = types.concatenate_maybe_dictobs([t.obs[:-1] for t in newest])
         held_labels = np.concatenate([t.acts for t in newest])
         result.rounds.append(
             dict(

@@ -1,5 +1,5 @@
-"""Evaluation shared by every method and experiment: per-episode returns with SB3's ``evaluate_policy``, the env's
-spaces, a uniform-random reference policy, and ``predict`` latency.
+"""Evaluation shared by every method and experiment: per-episode returns (and goal successes) with SB3's
+``evaluate_policy``, the env's spaces, a uniform-random reference policy, and ``predict`` latency.
 """
 
 from __future__ import annotations
@@ -18,10 +18,11 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.vec_env import DummyVecEnv
 
+from sb3_rmbil import goal_tasks
 from sb3_rmbil.envs import IgnoreTermination
 
 
-def evaluate_returns(
+def evaluate_episodes(
     policy: BasePolicy,
     env_id: str,
     n_episodes: int,
@@ -31,8 +32,9 @@ def evaluate_returns(
     max_episode_steps: int | None = None,
     n_envs: int = 10,
     callback: Callable[[dict[str, Any], dict[str, Any]], None] | None = None,
-) -> tuple[list[float], list[int]]:
-    """Per-episode returns and lengths of ``policy`` (deterministic) with SB3's ``evaluate_policy``.
+) -> dict[str, list]:
+    """Per-episode returns, lengths and, on a goal-conditioned task, successes of ``policy`` (deterministic), with
+    SB3's ``evaluate_policy``.
 
     Args:
         policy: Any SB3 policy.
@@ -45,7 +47,21 @@ def evaluate_returns(
         max_episode_steps: Time limit (None: the env's own).
         n_envs: Sub-envs stepped together (batched ``predict``); SB3 spreads the episodes over them without bias.
         callback: Passed to ``evaluate_policy``: called after every counted step of every sub-env with its locals.
+
+    Returns:
+        ``returns`` and ``lengths``, and for a task of :data:`sb3_rmbil.goal_tasks.GOAL_TASKS` ``successes``: whether
+        the env's own success flag is set at the episode's last step (in the order of ``returns``).
     """
+    successes: list[bool] = []
+    goal_task = env_id in goal_tasks.GOAL_TASKS
+
+    def on_step(local: dict[str, Any], globals_: dict[str, Any]) -> None:
+        # evaluate_policy counts the episode right after this call exactly when the step ends it and the Monitor
+        # wrapper has put its "episode" summary in the info dict.
+        if goal_task and local["done"] and "episode" in local["info"]:
+            successes.append(goal_tasks.is_success(env_id, local["info"]))
+        if callback is not None:
+            callback(local, globals_)
 
     def make() -> gym.Env:
         env = gym.make(env_id, max_episode_steps=max_episode_steps)
@@ -63,11 +79,41 @@ def evaluate_returns(
             deterministic=True,
             return_episode_rewards=True,
             warn=False,
-            callback=callback,
+            callback=on_step,
         )
     finally:
         venv.close()
-    return [float(r) for r in returns], [int(n) for n in lengths]
+    out: dict[str, list] = dict(returns=[float(r) for r in returns], lengths=[int(n) for n in lengths])
+    if goal_task:
+        if len(successes) != len(returns):
+            raise RuntimeError(f"counted {len(successes)} successes for {len(returns)} episodes of {env_id}")
+        out["successes"] = successes
+    return out
+
+
+def evaluate_returns(
+    policy: BasePolicy,
+    env_id: str,
+    n_episodes: int,
+    seed: int,
+    *,
+    ignore_termination: bool = False,
+    max_episode_steps: int | None = None,
+    n_envs: int = 10,
+    callback: Callable[[dict[str, Any], dict[str, Any]], None] | None = None,
+) -> tuple[list[float], list[int]]:
+    """Per-episode returns and lengths of ``policy`` (deterministic): :func:`evaluate_episodes` without successes."""
+    out = evaluate_episodes(
+        policy,
+        env_id,
+        n_episodes,
+        seed,
+        ignore_termination=ignore_termination,
+        max_episode_steps=max_episode_steps,
+        n_envs=n_envs,
+        callback=callback,
+    )
+    return out["returns"], out["lengths"]
 
 
 def env_spaces(env_id: str) -> tuple[spaces.Box, spaces.Box, float | None]:
@@ -100,9 +146,15 @@ def median_seconds(fn: Callable[[], Any], repeats: int, warmup: int = 1) -> floa
     return float(np.median(times))
 
 
-def predict_latency_us(policy: BasePolicy, observation: np.ndarray, repeats: int = 200, warmup: int = 20) -> float:
-    """Median wall-clock of ``policy.predict`` on one observation, deterministic, in microseconds."""
-    obs = np.asarray(observation, dtype=np.float32)
+def predict_latency_us(
+    policy: BasePolicy, observation: np.ndarray | types.DictObs, repeats: int = 200, warmup: int = 20
+) -> float:
+    """Median wall-clock of ``policy.predict`` on one observation (an array, or a goal task's ``DictObs`` entry),
+    deterministic, in microseconds."""
+    if isinstance(observation, types.DictObs):
+        obs: Any = {k: np.asarray(v, dtype=np.float32) for k, v in observation.items()}
+    else:
+        obs = np.asarray(observation, dtype=np.float32)
     return median_seconds(lambda: policy.predict(obs, deterministic=True), repeats, warmup) * 1e6
 
 

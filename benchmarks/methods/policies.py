@@ -18,6 +18,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.torch_layers import FlattenExtractor
 from torch import nn
 
+from sb3_rmbil import goals
 from sb3_rmbil.normalization import Normalizer
 from sb3_rmbil.registry import Registry
 
@@ -115,6 +116,21 @@ class EnsemblePolicy(BasePolicy):
 
     def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:
         return th.stack([m._predict(observation, deterministic=True) for m in self.members]).mean(dim=0)
+
+
+def behind_space(policy: BasePolicy, observation_space: gym.Space) -> BasePolicy:
+    """``policy`` as it acts in an env of ``observation_space``: a policy trained on the flat goal-conditioned state
+    ``[observation, desired_goal]`` is put behind a goal-conditioned ``Dict`` space
+    (:class:`sb3_rmbil.goals.GoalConditionedPolicy`, whose ``predict`` takes the env's dict observations); a policy of
+    a ``Box`` space is returned as it is."""
+    if isinstance(observation_space, gym.spaces.Dict):
+        return goals.GoalConditionedPolicy(observation_space, policy)
+    return policy
+
+
+def flat_part(policy: BasePolicy) -> BasePolicy:
+    """The policy on the flat state inside :func:`behind_space`'s wrapper (``policy`` itself when not wrapped)."""
+    return policy.flat_policy if isinstance(policy, goals.GoalConditionedPolicy) else policy
 
 
 def make_ensemble(

@@ -13,7 +13,7 @@ from stable_baselines3.common.policies import BasePolicy
 from benchmarks.methods.base import Learner
 from benchmarks.methods.evaluation import env_spaces
 from benchmarks.seeds import MEMBER_SEED_STRIDE
-from sb3_rmbil import RMBIL, RMBILEnsemble
+from sb3_rmbil import RMBIL, RMBILEnsemble, goals
 from sb3_rmbil.dataset import action_excitation
 from sb3_rmbil.presets import make_config
 
@@ -102,7 +102,8 @@ class RMBILLearner(Learner):
         self.model = self._make_model(demos, env_id, seed, logger)
         self._learn(progress_bar)
         self._policy = self.model.policy
-        return dict(self._fit_info(), action_excitation=action_excitation(demos))
+        flat, _ = goals.flatten_demonstrations(demos, None, flat_model=False)  # a goal task's DictObs as RMBIL's state
+        return dict(self._fit_info(), action_excitation=action_excitation(flat))
 
     def _learn(self, progress_bar: bool) -> None:
         """``model.learn()``; an ensemble keeps each finished member in :attr:`work_dir`, and resumes from it."""

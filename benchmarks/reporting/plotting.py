@@ -57,11 +57,21 @@ def _save(fig: Any, path: Path) -> None:
     tmp.replace(path)
 
 
-def plot_demos(rows: Sequence[dict[str, Any]], path: Path) -> None:
-    """Normalized return against the number of demonstrations, one panel per env (paper Fig. 3).
+#: What :func:`plot_demos` can draw: row key of the mean, row key of the error bar, axis label.
+_DEMOS_METRICS: dict[str, tuple[str, str, str]] = {
+    "normalized": ("norm_mean", "norm_std", "normalized return (shipped expert 1, random 0)"),
+    "success": ("success_mean", "success_seed_std", "success rate (env's flag at the last step)"),
+}
 
-    Markers are the mean over every episode and seed, error bars the std.
+
+def plot_demos(rows: Sequence[dict[str, Any]], path: Path, metric: str = "normalized") -> None:
+    """Normalized return (or a goal task's success rate) against the number of demonstrations, one panel per env
+    (paper Fig. 3).
+
+    Markers are the mean over every episode and seed; error bars are the std over episodes (normalized return) or
+    over the seeds' rates (success).
     """
+    mean_key, err_key, ylabel = _DEMOS_METRICS[metric]
     envs = sorted({r["env_id"] for r in rows})
     fig, axes = plt.subplots(1, len(envs), figsize=(5.5 * len(envs), 4.2), squeeze=False)
     for ax, env_id in zip(axes[0], envs, strict=True):
@@ -72,8 +82,8 @@ def plot_demos(rows: Sequence[dict[str, Any]], path: Path) -> None:
             x = [r["n_demos"] for r in pts]
             ax.errorbar(
                 x,
-                [r["norm_mean"] for r in pts],
-                yerr=[r["norm_std"] for r in pts],
+                [r[mean_key] for r in pts],
+                yerr=[r[err_key] for r in pts],
                 capsize=3,
                 label=variant,
                 **variant_style(variant, variants),
@@ -86,7 +96,7 @@ def plot_demos(rows: Sequence[dict[str, Any]], path: Path) -> None:
         ax.axhline(0.0, color="grey", lw=0.8, ls=":")
         ax.set_title(env_id)
         ax.set_xlabel("number of demonstrations")
-        ax.set_ylabel("normalized return (shipped expert 1, random 0)")
+        ax.set_ylabel(ylabel)
         ax.legend(fontsize=8)
     _save(fig, path)
 

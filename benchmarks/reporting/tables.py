@@ -77,6 +77,13 @@ def aggregate(cells: list[dict], records: list[dict], group: tuple[str, ...]) ->
             n_seeds=len(seed_means),
             n_episodes=len(recs),
         )
+        if "success" in recs[0]:  # goal-conditioned tasks
+            seed_rates = [np.mean([r["success"] for r in recs if r["seed"] == s]) for s in sorted({r["seed"] for r in recs})]
+            row.update(
+                success_mean=float(np.mean([r["success"] for r in recs])),
+                success_seed_std=float(np.std(seed_rates)),
+                success_seed_min=float(np.min(seed_rates)),
+            )
         if "normalized_measured" in recs[0]:
             row["norm_measured_mean"] = float(np.mean([r["normalized_measured"] for r in recs]))
         if "normalized_terrain" in recs[0]:
@@ -117,6 +124,18 @@ def demos_markdown(rows: list[dict[str, Any]]) -> str:
         ("seed std", lambda r: f"{r['seed_std']:.3f}" if r["n_seeds"] > 1 else "-"),
         *_RETURN_AND_COST_COLUMNS,
     ]
+    if any("success_mean" in r for r in rows):
+        head += (
+            "Goal-conditioned tasks add `success rate`: the share of episodes whose last step has the env's own success "
+            "flag, over every episode of every seed, with the worst seed's rate in brackets.\n\n"
+        )
+        columns.insert(
+            4,
+            (
+                "success rate (worst seed)",
+                lambda r: f"{r['success_mean']:.2f} ({r['success_seed_min']:.2f})" if "success_mean" in r else "-",
+            ),
+        )
     rows = sorted(rows, key=lambda r: (r["env_id"], r["n_demos"], plotting.variant_sort_key(r["variant"])))
     return head + markdown_table(rows, columns)
 
