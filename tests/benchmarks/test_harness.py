@@ -224,21 +224,38 @@ def test_dart_heldout_split() -> None:
     assert len(train) == 4 and len(obs) == 10
 
 
-def test_dart_rollouts_are_labelled_with_clean_expert_actions() -> None:
+@pytest.mark.parametrize("env_id", ["Hopper-v4", "FetchReach-v2"])
+def test_dart_rollouts_are_labelled_with_clean_expert_actions(env_id: str) -> None:
+    """Flat observations, and a goal task's Dict ones (the labels are aligned through DictObs)."""
     import gymnasium as gym
+    from imitation.data import types
     from imitation.data.wrappers import RolloutInfoWrapper
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from sb3_rmbil import experts
 
-    expert = experts.load("Hopper-v4")
-    venv = DummyVecEnv([lambda: RolloutInfoWrapper(gym.make("Hopper-v4", max_episode_steps=30))])
+    expert = experts.load(env_id)
+    venv = DummyVecEnv([lambda: RolloutInfoWrapper(gym.make(env_id, max_episode_steps=30))])
     venv.seed(0)
-    cov = np.eye(3) * 0.01
+    act_dim = venv.action_space.shape[0]
+    cov = np.eye(act_dim) * 0.01
     trajs, queries, steps, _ = dart.collect_noisy(expert, cov, venv, 2, np.random.default_rng(0))
     assert len(trajs) == 2 and steps == sum(len(t.acts) for t in trajs) == 60 and queries == steps
     for t in trajs:
+        assert isinstance(t.obs, types.DictObs) == (env_id == "FetchReach-v2")
         np.testing.assert_allclose(t.acts, dart.expert_actions(expert, t.obs[:-1]), atol=1e-5)
+
+
+def test_dart_heldout_split_keeps_dict_observations() -> None:
+    from imitation.data import types
+
+    obs = types.DictObs({"observation": np.arange(22.0).reshape(11, 2), "desired_goal": np.zeros((11, 1))})
+    traj = types.Trajectory(obs=obs, acts=np.arange(10.0)[:, None], infos=None, terminal=True)
+    train, held, acts = dart.split_heldout([traj], 0.2)
+    assert isinstance(held, types.DictObs) and held.get("observation")[:, 0].tolist() == [16.0, 18.0]
+    assert held.get("observation").dtype == np.float32 and len(train[0].acts) == 8
+    _, held, _ = dart.split_heldout([traj] * 5, 0.2)
+    assert len(held) == 10
 
 
 # ---------------------------------------------------------------------------------------------------------- quick tier
@@ -271,6 +288,51 @@ def test_the_zoo_runs_in_the_harness(tmp_path: Path) -> None:
         assert f"| {variant} |" in table
     info = json.loads((tmp_path / "z" / "fits" / "MountainCarContinuous-v0" / "rmbil" / "n1_s0" / "fit.json").read_text())
     assert info["sample_period"] == 1.0 and info["action_excitation"] > 0.1  # stochastic demonstrations
+
+
+def test_goal_tasks_run_in_the_harness_with_success_rates(tmp_path: Path) -> None:
+    """FetchReach: DictObs demonstrations; BC and DART fit the flat ``[observation, desired_goal]`` behind the Dict
+    space; every cell records the env's success flag of each episode, and the summary reports its rate."""
+    from benchmarks import run
+    from sb3_rmbil import goals
+
+    out = run.main(
+        ["--quick", "--env", "FetchReach-v2", "--methods", "bc,dart,rmbil", "--experiment", "demos"]
+        + ["--out-root", str(tmp_path), "--name", "g", "--no-progress"]
+    )
+    table = out["demos"]["table"].read_text()
+    assert "success rate (worst seed)" in table and out["demos"]["success_plot"].stat().st_size > 0
+    run_dir = tmp_path / "g"
+    for method in ("bc", "dart", "rmbil"):
+        cell = json.loads((run_dir / "demos" / "cells" / "FetchReach-v2" / method / "n1_s0.json").read_text())
+        for variant in cell["variants"].values():
+            assert len(variant["successes"]) == len(variant["returns"]) > 0
+    config = _config(run_dir)
+    bc, _ = cells.ensure_fit(config, "FetchReach-v2", "bc", 1, 0)  # loaded from its files
+    assert isinstance(bc.policy, goals.GoalConditionedPolicy)
+    obs = cells.load_demos("FetchReach-v2", [0])[0].obs[0]
+    action, _ = bc.policy.predict({k: np.asarray(v) for k, v in obs.items()}, deterministic=True)
+    assert action.shape == (4,)
+
+
+def test_success_is_the_env_flag_at_the_last_step() -> None:
+    from sb3_rmbil import experts
+
+    expert = M.evaluate_episodes(experts.load("FetchReach-v2"), "FetchReach-v2", 4, 0, n_envs=2)
+    random = M.evaluate_episodes(M.random_policy("FetchReach-v2", 0), "FetchReach-v2", 4, 0, n_envs=2)
+    assert expert["successes"] == [True] * 4 and random["successes"] == [False] * 4
+    assert "successes" not in M.evaluate_episodes(experts.load("Pendulum-v1"), "Pendulum-v1", 1, 0)
+
+
+@pytest.mark.parametrize(
+    "argv", [["--methods", "bc,gail"], ["--methods", "rmbil", "--experiment", "dynamics"]], ids=["gail", "dynamics"]
+)
+def test_goal_tasks_refuse_what_the_harness_cannot_run(tmp_path: Path, argv: list[str]) -> None:
+    from benchmarks import run
+
+    with pytest.raises(SystemExit):
+        run.main(["--quick", "--env", "FetchReach-v2", *argv, "--out-root", str(tmp_path), "--no-progress"])
+    assert not any(tmp_path.iterdir())  # refused before any folder or fit
 
 
 def test_mbil_is_rmbil_without_noise_and_with_the_same_controller_epochs() -> None:

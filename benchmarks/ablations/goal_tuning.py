@@ -1,0 +1,109 @@
+"""Tuning cells for the goal-conditioned tasks: one harness learner, fitted on tuning seeds, rated on the tuning stream.
+
+Example::
+
+    python -m benchmarks.ablations.goal_tuning --env PointMaze_UMaze-v3 --method rmbil --demos 20 --seeds 100,101 \
+        --set generator_noise=0.3 --name gen0.3 --out benchmarks/results/goal_tuning
+
+Each cell (``<out>/<env>/<name>/n<N>_s<seed>.json``, written once; a finished cell is skipped, so a stopped sweep
+resumes) trains the harness's learner (``benchmarks.methods``, with the settings the goal runs use: RMBIL and MBIL as
+one fit at ``K_n = 0.1``) on the demonstrations the harness would pick for that seed, and evaluates it on
+``TUNE_EVAL_SEED + 1000 * seed``. Training seeds start at ``TUNING_SEEDS_FROM`` (100): no harness run trains with
+them, and no harness evaluation starts where the tuning stream does (``benchmarks/seeds.py``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from benchmarks import methods as M
+from benchmarks.harness.cells import demo_indices, load_demos, n_shipped
+from benchmarks.seeds import TUNE_EVAL_SEED, TUNING_SEEDS_FROM, eval_seed
+
+#: Settings of every learner as the goal runs of ``benchmarks/results/goal_harness`` use them.
+GOAL_RUN_SETTINGS: dict[str, dict[str, Any]] = {"rmbil": dict(n_members=1, eval_gains=[0.1]), "mbil": dict(n_members=1)}
+
+
+def learner_settings(method: str, items: list[str]) -> dict[str, Any]:
+    """The learner's settings: :data:`GOAL_RUN_SETTINGS` with ``KEY=VALUE`` items (``VALUE`` as JSON, else a string);
+    for RMBIL a key that is not a learner setting is a preset field (``overrides``)."""
+    settings = dict(GOAL_RUN_SETTINGS.get(method, {}))
+    defaults = M.get_method(method).defaults
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep:
+            raise ValueError(f"--set expects KEY=VALUE, got {item!r}")
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        if key in defaults and key != "overrides":
+            settings[key] = value
+        elif method in ("rmbil", "mbil"):
+            settings.setdefault("overrides", {})[key] = value
+        else:
+            raise ValueError(f"{method} has no setting {key!r}; valid: {sorted(defaults)}")
+    return settings
+
+
+def run_cell(env_id: str, method: str, settings: dict[str, Any], n_demos: int, seed: int, episodes: int) -> dict:
+    """Fits and rates one cell; returns its record."""
+    indices = demo_indices(n_demos, seed, n_shipped(env_id))
+    learner = M.make_learner(method, **settings)
+    info = learner.fit(load_demos(env_id, indices), env_id, seed, progress_bar=False)
+    start = time.perf_counter()
+    out = M.evaluate_episodes(learner.policy, env_id, episodes, eval_seed(TUNE_EVAL_SEED, seed))
+    record = dict(
+        env_id=env_id,
+        method=method,
+        settings=settings,
+        n_demos=n_demos,
+        seed=seed,
+        eval_seed=eval_seed(TUNE_EVAL_SEED, seed),
+        fit_seconds=info["fit_seconds"],
+        eval_seconds=time.perf_counter() - start,
+        mean_return=float(np.mean(out["returns"])),
+        **out,
+    )
+    if "successes" in out:
+        record["success_rate"] = float(np.mean(out["successes"]))
+    return record
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Command-line entry point."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--env", required=True)
+    parser.add_argument("--method", default="rmbil")
+    parser.add_argument("--demos", type=int, default=20)
+    parser.add_argument("--seeds", default="100,101", help="comma-separated training seeds (>= 100)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--name", required=True, help="name of the variant (its folder)")
+    parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[1] / "results" / "goal_tuning")
+    args = parser.parse_args(argv)
+    seeds = [int(s) for s in args.seeds.split(",")]
+    if min(seeds) < TUNING_SEEDS_FROM:
+        parser.error(f"tuning seeds start at {TUNING_SEEDS_FROM}; harness runs train with 0, 1, 2, ...")
+    settings = learner_settings(args.method, args.set)
+    torch.set_num_threads(1)
+    for seed in seeds:
+        path = args.out / args.env / args.name / f"n{args.demos}_s{seed}.json"
+        if path.exists():
+            continue
+        record = run_cell(args.env, args.method, settings, args.demos, seed, args.episodes)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(path, "x") as f:
+            json.dump(record, f, indent=1)
+        print(path, record.get("success_rate"), round(record["mean_return"], 2), f"{record['fit_seconds']:.0f} s", flush=True)
+
+
+if __name__ == "__main__":
+    main()
