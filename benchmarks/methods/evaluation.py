@@ -92,27 +92,11 @@ def evaluate_episodes(
 
 
 def evaluate_returns(
-    policy: BasePolicy,
-    env_id: str,
-    n_episodes: int,
-    seed: int,
-    *,
-    ignore_termination: bool = False,
-    max_episode_steps: int | None = None,
-    n_envs: int = 10,
-    callback: Callable[[dict[str, Any], dict[str, Any]], None] | None = None,
+    policy: BasePolicy, env_id: str, n_episodes: int, seed: int, **kwargs: Any
 ) -> tuple[list[float], list[int]]:
-    """Per-episode returns and lengths of ``policy`` (deterministic): :func:`evaluate_episodes` without successes."""
-    out = evaluate_episodes(
-        policy,
-        env_id,
-        n_episodes,
-        seed,
-        ignore_termination=ignore_termination,
-        max_episode_steps=max_episode_steps,
-        n_envs=n_envs,
-        callback=callback,
-    )
+    """Per-episode returns and lengths of ``policy`` (deterministic): :func:`evaluate_episodes`, whose keyword
+    arguments it takes, without the successes."""
+    out = evaluate_episodes(policy, env_id, n_episodes, seed, **kwargs)
     return out["returns"], out["lengths"]
 
 
