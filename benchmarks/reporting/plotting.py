@@ -69,7 +69,8 @@ def plot_demos(rows: Sequence[dict[str, Any]], path: Path, metric: str = "normal
     (paper Fig. 3).
 
     Markers are the mean over every episode and seed; error bars are the std over episodes (normalized return) or
-    over the seeds' rates (success).
+    over the seeds' rates (success). The variants are drawn slightly apart along the axis, so equal values stay
+    visible.
     """
     mean_key, err_key, ylabel = _DEMOS_METRICS[metric]
     envs = sorted({r["env_id"] for r in rows})
@@ -77,9 +78,10 @@ def plot_demos(rows: Sequence[dict[str, Any]], path: Path, metric: str = "normal
     for ax, env_id in zip(axes[0], envs, strict=True):
         env_rows = [r for r in rows if r["env_id"] == env_id]
         variants = sorted({r["variant"] for r in env_rows}, key=variant_sort_key)
-        for variant in variants:
+        for i, variant in enumerate(variants):
             pts = sorted((r for r in env_rows if r["variant"] == variant), key=lambda r: r["n_demos"])
-            x = [r["n_demos"] for r in pts]
+            dodge = 1.0 + 0.025 * (i - (len(variants) - 1) / 2)  # side by side, so equal values stay visible
+            x = [r["n_demos"] * dodge for r in pts]
             ax.errorbar(
                 x,
                 [r[mean_key] for r in pts],
