@@ -153,14 +153,15 @@ def space_from_json(data: Mapping[str, Any]) -> spaces.Dict:
 
 
 class GoalConditionedPolicy(FiniteObservationPolicy):
-    """A flat RMBIL policy behind a goal-conditioned ``Dict`` observation space.
+    """A flat policy behind a goal-conditioned ``Dict`` observation space.
 
     ``predict`` takes the env's dict observations (one, or a batch from a ``VecEnv``), flattens them to
-    ``[observation, desired_goal]`` and runs the flat policy; ``gain`` is the flat policy's.
+    ``[observation, desired_goal]`` and runs the flat policy; ``gain`` is the flat policy's (RMBIL's).
 
     Args:
         observation_space: The goal-conditioned ``Dict`` space.
-        flat_policy: The policy on the flat state (:class:`~sb3_rmbil.policies.RMBILPolicy` or the ensemble's).
+        flat_policy: The policy on the flat state: :class:`~sb3_rmbil.policies.RMBILPolicy` or the ensemble's, or any
+            SB3 policy trained on that state (the benchmark harness puts its BC and DART policies here).
     """
 
     def __init__(self, observation_space: spaces.Dict, flat_policy: BasePolicy) -> None:
