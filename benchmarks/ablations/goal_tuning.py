@@ -25,6 +25,7 @@ import torch
 
 from benchmarks import methods as M
 from benchmarks.harness.cells import demo_indices, load_demos, n_shipped
+from benchmarks.run import apply_overrides
 from benchmarks.seeds import TUNE_EVAL_SEED, TUNING_SEEDS_FROM, eval_seed
 
 #: Settings of every learner as the goal runs of ``benchmarks/results/goal_harness`` use them.
@@ -32,25 +33,14 @@ GOAL_RUN_SETTINGS: dict[str, dict[str, Any]] = {"rmbil": dict(n_members=1, eval_
 
 
 def learner_settings(method: str, items: list[str]) -> dict[str, Any]:
-    """The learner's settings: :data:`GOAL_RUN_SETTINGS` with ``KEY=VALUE`` items (``VALUE`` as JSON, else a string);
-    for RMBIL a key that is not a learner setting is a preset field (``overrides``)."""
-    settings = dict(GOAL_RUN_SETTINGS.get(method, {}))
-    defaults = M.get_method(method).defaults
-    for item in items:
-        key, sep, text = item.partition("=")
-        if not sep:
-            raise ValueError(f"--set expects KEY=VALUE, got {item!r}")
-        try:
-            value = json.loads(text)
-        except json.JSONDecodeError:
-            value = text
-        if key in defaults and key != "overrides":
-            settings[key] = value
-        elif method in ("rmbil", "mbil"):
-            settings.setdefault("overrides", {})[key] = value
-        else:
-            raise ValueError(f"{method} has no setting {key!r}; valid: {sorted(defaults)}")
-    return settings
+    """The learner's settings: :data:`GOAL_RUN_SETTINGS` with ``KEY=VALUE`` items, read as the harness reads
+    ``--set METHOD.KEY=VALUE`` (:func:`benchmarks.run.apply_overrides`: a preset field of RMBIL goes to ``overrides``).
+
+    Raises:
+        ValueError: For an item that is not ``KEY=VALUE`` or names no setting of the method.
+    """
+    settings = {method: dict(GOAL_RUN_SETTINGS.get(method, {}))}
+    return apply_overrides(settings, [f"{method}.{item}" for item in items])[method]
 
 
 def run_cell(env_id: str, method: str, settings: dict[str, Any], n_demos: int, seed: int, episodes: int) -> dict:
