@@ -86,6 +86,7 @@ class RMBILConfig:
             units), with the clean next state as target: from a perturbed state the decoder then proposes a reference
             that leads back onto the demonstrations. Beyond the paper; 0 turns it off.
         dynamics_weight_decay: Decoupled weight decay (AdamW) of ``f_theta``, a regularizer of the dynamics.
+        generator_weight_decay: Decoupled weight decay (AdamW) of the CVAE, a regularizer of the references.
         horizon_curriculum: Epochs over which the controller phases' horizon grows linearly from 1 to ``horizon``;
             0 uses ``horizon`` from the first epoch.
         windows_per_epoch: If set, an epoch is this many windows drawn with replacement, so its cost does not depend
@@ -139,6 +140,7 @@ class RMBILConfig:
     action_consistency: float = 0.0
     generator_noise: float = 0.0
     dynamics_weight_decay: float = 0.0
+    generator_weight_decay: float = 0.0
     horizon_curriculum: int = 0
     windows_per_epoch: int | None = None
     max_grad_norm: float | None = 10.0
@@ -184,6 +186,7 @@ _RANGES: tuple[tuple[tuple[str, ...], float, bool], ...] = (
     (("dynamics_epochs", "controller_epochs", "robust_epochs", "generator_epochs", "horizon_curriculum"), 0, False),
     (("dynamics_tol", "controller_tol", "robust_tol", "generator_tol", "kl_weight"), 0, False),
     (("action_consistency", "generator_noise", "dynamics_weight_decay", "patience", "min_improvement"), 0, False),
+    (("generator_weight_decay",), 0, False),
 )
 
 #: What a value of each annotated type must be, for messages, with an example.

@@ -353,12 +353,17 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
     def train_robust(self, n_epochs: int | None = None, progress_bar: bool = True) -> PhaseResult:
         """Phase 3: refines ``pi_phi`` with noise ``sigma_x`` on the internal state (Algorithm 1, lines 13-17).
 
-        With ``sigma_x = 0`` the phase is skipped: that is MBIL.
+        With ``sigma_x = 0`` the phase is skipped: that is MBIL. A goal-conditioned model's goal dimensions are not
+        perturbed.
         """
         cfg = self.config
         self._require_data()
         n_epochs = 0 if cfg.sigma_x == 0 else (cfg.robust_epochs if n_epochs is None else n_epochs)
-        noise = StateNoiseInjection(cfg.sigma_x, cfg.noise_mode, cfg.noise_target, generator=self._torch_gen)
+        sigma: float | torch.Tensor = cfg.sigma_x
+        if self.dynamics.static_dims:  # a goal is a context, not a state a disturbance moves
+            sigma = torch.full((self.observation_space.shape[0],), cfg.sigma_x, device=self.device)
+            sigma[-self.dynamics.static_dims :] = 0.0
+        noise = StateNoiseInjection(sigma, cfg.noise_mode, cfg.noise_target, generator=self._torch_gen)
         with frozen([self.dynamics]):
             return self._run(self._controller_phase("robust", n_epochs, cfg.robust_tol, noise), progress_bar)
 
@@ -388,6 +393,7 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
             data.pairs,
             loss_fn,
             diagnostics=self._generator_diagnostics,
+            weight_decay=cfg.generator_weight_decay,
             validation=self._validation(reference_error, pairs=True),
         )
         return self._run(phase, progress_bar)

@@ -82,6 +82,24 @@ def test_the_goal_does_not_move_and_is_not_read_by_the_dynamics(fetch_model: RMB
     torch.testing.assert_close(fetch_model.dynamics.step(other_goal, u, 0.04)[:, :10], nxt[:, :10])
 
 
+def test_noise_injection_does_not_perturb_the_goal(fetch_model: RMBIL, monkeypatch) -> None:
+    from sb3_rmbil import rmbil as rmbil_module
+
+    moves = []
+
+    class Spy(rmbil_module.StateNoiseInjection):
+        def __call__(self, x: torch.Tensor, step: int) -> torch.Tensor:
+            out = super().__call__(x, step)
+            moves.append((out - x).abs().amax(dim=0))
+            return out
+
+    monkeypatch.setattr(rmbil_module, "StateNoiseInjection", Spy)
+    model = fetch_model.with_settings(sigma_x=0.5)
+    model.train_robust(1, progress_bar=False)
+    moved = torch.stack(moves).amax(dim=0)
+    assert torch.all(moved[:10] > 0.1) and torch.all(moved[10:] == 0)
+
+
 def test_policy_takes_the_envs_dict_observations(fetch_model: RMBIL) -> None:
     env = gym.make(ENV)
     obs, _ = env.reset(seed=0)

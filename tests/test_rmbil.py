@@ -314,6 +314,19 @@ def test_generator_noise_option_trains(demos) -> None:
         RMBIL(demos, **{**FAST, "generator_noise": -1.0})
 
 
+def test_generator_weight_decay_shrinks_the_cvae_only(demos) -> None:
+    norms = {}
+    for decay in (0.0, 5.0):
+        model = RMBIL(demos, rng=np.random.default_rng(3), **{**FAST, "generator_weight_decay": decay})
+        dynamics_before = [p.clone() for p in model.dynamics.parameters()]
+        model.train_generator(10, progress_bar=False)
+        norms[decay] = sum(float(p.norm()) for p in model.generator.parameters())
+        assert all(torch.equal(a, b) for a, b in zip(dynamics_before, model.dynamics.parameters(), strict=True))
+    assert norms[5.0] < 0.8 * norms[0.0]
+    with pytest.raises(ValueError, match="generator_weight_decay"):
+        RMBIL(demos, **{**FAST, "generator_weight_decay": -1.0})
+
+
 def test_windows_per_epoch_fixes_the_cost_of_an_epoch(demos) -> None:
     model = RMBIL(demos, **{**FAST, "windows_per_epoch": 3 * 256, "batch_size": 256})
     assert model.train_dynamics(2, progress_bar=False).batches == 6

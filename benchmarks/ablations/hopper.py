@@ -84,7 +84,7 @@ CONTROLLER = dict(controller_epochs=25, robust_epochs=15)
 #: Variant keys that need their own Neural ODE (and CVAE), with the defaults they fork from.
 DYNAMICS_KEYS: dict[str, Any] = dict(dynamics_structure="mlp", dynamics_weight_decay=0.0)
 #: Variant keys that need their own CVAE (the cached one is trained with the defaults).
-GENERATOR_KEYS = ("generator_noise", "latent_dim", "kl_weight")
+GENERATOR_KEYS = ("generator_noise", "generator_weight_decay", "latent_dim", "kl_weight")
 
 
 def _evaluate(policy: BasePolicy, episodes: int, seed: int) -> list[float]:
