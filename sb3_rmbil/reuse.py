@@ -77,7 +77,7 @@ class ReuseMixin:
             copy_._logger = custom_logger
         reshaped = any(getattr(config, k) != getattr(self.config, k) for k in ("horizon", "validation_fraction"))
         if copy_._trajectories and reshaped:
-            copy_.set_demonstrations(copy_._trajectories)
+            copy_._build_windows(copy_._trajectories)  # validated and flat already
         return copy_
 
     @classmethod

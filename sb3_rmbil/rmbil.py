@@ -203,6 +203,10 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
                 UnidentifiableActionWarning,
                 stacklevel=4,  # the caller of RMBIL(...), through DemonstrationAlgorithm.__init__
             )
+        self._build_windows(trajs)
+
+    def _build_windows(self, trajs: list[types.Trajectory]) -> None:
+        """The training and held-out windows of validated, flat ``trajs`` (kept, to rebuild them for new settings)."""
         self._trajectories = trajs
         train, held = split_heldout(trajs, self.config.validation_fraction, self.config.horizon)
         build = lambda part: WindowDataset.build(  # noqa: E731

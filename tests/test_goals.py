@@ -100,6 +100,12 @@ def test_noise_injection_does_not_perturb_the_goal(fetch_model: RMBIL, monkeypat
     assert torch.all(moved[:10] > 0.1) and torch.all(moved[10:] == 0)
 
 
+def test_with_settings_rebuilds_the_windows_of_a_goal_model(fetch_model: RMBIL) -> None:
+    held_out = fetch_model.with_settings(validation_fraction=0.3, horizon=3)
+    assert held_out._val is not None and held_out._data.states.shape[-1] == 13
+    assert held_out.train_generator(1, progress_bar=False).status in ("max_epochs", "converged")
+
+
 def test_policy_takes_the_envs_dict_observations(fetch_model: RMBIL) -> None:
     env = gym.make(ENV)
     obs, _ = env.reset(seed=0)
