@@ -1,0 +1,172 @@
+"""Tuning cells for the CVAE generator alone: one RMBIL fit per tuning seed, then a fresh CVAE per variant.
+
+Example::
+
+    python -m benchmarks.ablations.generator_tuning --env PointMaze_UMaze-v3 --demos 20 --seeds 101,102 \
+        --set generator_weight_decay=3 --name wd3
+
+The generator is RMBIL's last phase, and nothing before it depends on its settings, so a variant of the generator
+needs no new Neural ODE or controller. The first variant run on a seed fits the harness's RMBIL learner (with the
+settings of the goal runs, :data:`benchmarks.ablations.goal_tuning.GOAL_RUN_SETTINGS`) on the demonstrations the
+harness would pick for that seed and keeps it (``<out>/fits/<env>/n<N>_s<seed>/rmbil.zip``, not committed). Every
+variant then trains a fresh CVAE, initialized with the seed, with the base's settings and its ``--set`` items (fields
+of :class:`~sb3_rmbil.presets.RMBILConfig`), on that model, and writes one cell
+(``<out>/<env>/<name>/n<N>_s<seed>.json``, written once; a finished cell is skipped). A cell holds:
+
+* the policy's returns (and successes on a goal task) on 50 episodes of the tuning stream
+  (``TUNE_EVAL_SEED + 1000 * seed``), reset seeds the harness never evaluates on;
+* two offline measures on shipped demonstrations the fit did not train on (at most :data:`HELDOUT_DEMOS`): the mean
+  squared error of the deterministic reference against the demonstrated next state (normalized units), and the
+  share of the demonstrated actions' variance that the policy's actions explain (``action_r2``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from imitation.data import types
+
+from benchmarks import methods as M
+from benchmarks.ablations.goal_tuning import learner_settings
+from benchmarks.harness.cells import demo_indices, load_demos, n_shipped
+from benchmarks.seeds import TUNE_EVAL_SEED, TUNING_SEEDS_FROM, eval_seed
+from sb3_rmbil import RMBIL, goals
+from sb3_rmbil.generator import CVAEGenerator
+from sb3_rmbil.presets import check_fields
+
+#: Held-out demonstrations scored offline per cell (the first ones not trained on).
+HELDOUT_DEMOS = 30
+
+
+def base_model(
+    out: Path, env_id: str, n_demos: int, seed: int, demos: list[types.Trajectory], settings: dict[str, Any]
+) -> tuple[RMBIL, float]:
+    """The seed's RMBIL fit with the learner ``settings`` (trained once, then loaded) and its fit seconds.
+
+    Raises:
+        ValueError: If the stored fit was made with other settings.
+    """
+    path = out / "fits" / env_id / f"n{n_demos}_s{seed}" / "rmbil.zip"
+    info = path.with_name("fit.json")
+    if path.exists():
+        stored = json.loads(info.read_text())
+        if stored["base_settings"] != settings:
+            raise ValueError(
+                f"{path} was fitted with {stored['base_settings']}, not {settings}: pass another --out for other "
+                "--base-set items."
+            )
+        return RMBIL.load(path, demonstrations=demos), stored["fit_seconds"]
+    learner = M.make_learner("rmbil", **settings)
+    fit = learner.fit(demos, env_id, seed, progress_bar=False)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    learner.model.save(path)
+    info.write_text(json.dumps(dict(fit, base_settings=settings), indent=1, default=str))
+    return learner.model, fit["fit_seconds"]
+
+
+def with_fresh_generator(base: RMBIL, overrides: dict[str, Any], seed: int) -> RMBIL:
+    """A copy of ``base`` with ``overrides`` whose CVAE is re-initialized (seeded by ``seed``), ready to train."""
+    model = base.with_settings(**overrides)
+    torch.manual_seed(seed)
+    gen = model.generator
+    fresh = CVAEGenerator(gen.state_dim, gen.latent_dim, model.config.generator_hidden, model.config.activation)
+    state = fresh.state_dict()
+    state["step_scale"] = gen.step_scale.clone()  # the demonstrations' step spread, as set_demonstrations set it
+    gen.load_state_dict(state)
+    return model
+
+
+@torch.no_grad()
+def offline_scores(model: RMBIL, held: Sequence[types.Trajectory]) -> dict[str, float]:
+    """Reference error and action agreement of ``model`` on held-out demonstrations (see the module docstring)."""
+    flat, _ = goals.flatten_demonstrations(held, None, flat_model=False)
+    obs = torch.as_tensor(np.concatenate([t.obs[:-1] for t in flat]), dtype=torch.float32, device=model.device)
+    nxt = torch.as_tensor(np.concatenate([t.obs[1:] for t in flat]), dtype=torch.float32, device=model.device)
+    acts = np.concatenate([t.acts for t in flat])
+    x, x_next = model.obs_normalizer(obs), model.obs_normalizer(nxt)
+    ref = model.generator.reference(x, deterministic=True)
+    pred = model.act_normalizer.inverse(model.controller.track(x, ref, model.config.gain)).cpu().numpy()
+    pred = np.clip(pred, model.action_space.low, model.action_space.high)
+    r2 = 1 - ((pred - acts) ** 2).sum() / ((acts - acts.mean(0)) ** 2).sum()
+    return dict(reference_mse=float(torch.mean((ref - x_next) ** 2)), action_r2=float(r2))
+
+
+def run_cell(
+    out: Path,
+    env_id: str,
+    overrides: dict[str, Any],
+    n_demos: int,
+    seed: int,
+    episodes: int,
+    base_settings: dict[str, Any],
+) -> dict:
+    """Trains and rates one variant's CVAE on the seed's base fit; returns the cell's record."""
+    pool = n_shipped(env_id)
+    indices = demo_indices(n_demos, seed, pool)
+    demos = load_demos(env_id, indices)
+    base, base_seconds = base_model(out, env_id, n_demos, seed, demos, base_settings)
+    model = with_fresh_generator(base, overrides, seed)
+    phase = model.train_generator(progress_bar=False)
+    held = load_demos(env_id, [i for i in range(pool) if i not in indices][:HELDOUT_DEMOS])
+    start = time.perf_counter()
+    rated = M.evaluate_episodes(model.policy, env_id, episodes, eval_seed(TUNE_EVAL_SEED, seed))
+    record = dict(
+        env_id=env_id,
+        overrides=overrides,
+        n_demos=n_demos,
+        seed=seed,
+        eval_seed=eval_seed(TUNE_EVAL_SEED, seed),
+        base_settings=base_settings,
+        base_fit_seconds=base_seconds,
+        generator=dict(epochs=phase.epochs, status=phase.status, seconds=phase.seconds, loss=phase.loss),
+        eval_seconds=time.perf_counter() - start,
+        **offline_scores(model, held),
+        mean_return=float(np.mean(rated["returns"])),
+        **rated,
+    )
+    if "successes" in rated:
+        record["success_rate"] = float(np.mean(rated["successes"]))
+    return record
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Command-line entry point."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--env", required=True)
+    parser.add_argument("--demos", type=int, default=20)
+    parser.add_argument("--seeds", default="101,102", help="comma-separated training seeds (>= 100)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="an RMBILConfig field")
+    parser.add_argument("--base-set", action="append", default=[], metavar="KEY=VALUE", help="a setting of the base RMBIL fit")
+    parser.add_argument("--name", required=True, help="name of the variant (its folder)")
+    parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[1] / "results" / "generator_tuning")
+    args = parser.parse_args(argv)
+    seeds = [int(s) for s in args.seeds.split(",")]
+    if min(seeds) < TUNING_SEEDS_FROM:
+        parser.error(f"tuning seeds start at {TUNING_SEEDS_FROM}; harness runs train with 0, 1, 2, ...")
+    overrides = learner_settings("rmbil", args.set).get("overrides", {})
+    check_fields(overrides)
+    if len(overrides) != len(args.set):
+        parser.error("every --set item must be a field of RMBILConfig (the generator's settings)")
+    base_settings = learner_settings("rmbil", args.base_set)
+    torch.set_num_threads(1)
+    for seed in seeds:
+        path = args.out / args.env / args.name / f"n{args.demos}_s{seed}.json"
+        if path.exists():
+            continue
+        record = run_cell(args.out, args.env, overrides, args.demos, seed, args.episodes, base_settings)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(path, "x") as f:
+            json.dump(record, f, indent=1)
+        print(path, record.get("success_rate"), round(record["mean_return"], 2), f"R2 {record['action_r2']:.3f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()

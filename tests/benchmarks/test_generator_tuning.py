@@ -1,0 +1,48 @@
+"""The generator tuning cells: one base fit per seed, a fresh CVAE per variant, cells written once."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from benchmarks.ablations import generator_tuning
+
+#: A base fit in seconds: the tiny preset with one short epoch per phase.
+BASE = ["--base-set", "preset=tiny", "--base-set", "windows_per_epoch=256"]
+BASE += [f"--base-set={phase}_epochs=1" for phase in ("dynamics", "controller", "robust", "generator")]
+
+
+def test_variants_share_the_base_fit_and_differ_only_in_the_cvae(tmp_path: Path) -> None:
+    common = ["--env", "FetchReach-v2", "--demos", "2", "--seeds", "100", "--episodes", "2", "--out", str(tmp_path)]
+    generator_tuning.main([*common, *BASE, "--name", "plain"])
+    generator_tuning.main([*common, *BASE, "--name", "wd", "--set", "generator_weight_decay=3"])
+    plain = json.loads((tmp_path / "FetchReach-v2" / "plain" / "n2_s100.json").read_text())
+    decayed = json.loads((tmp_path / "FetchReach-v2" / "wd" / "n2_s100.json").read_text())
+    assert plain["eval_seed"] == decayed["eval_seed"] == 4_100_000 and len(plain["successes"]) == 2
+    assert decayed["overrides"] == {"generator_weight_decay": 3} and plain["overrides"] == {}
+    assert plain["base_fit_seconds"] == decayed["base_fit_seconds"]  # one base fit, loaded the second time
+    assert plain["reference_mse"] != decayed["reference_mse"] and plain["action_r2"] <= 1
+    fits = list((tmp_path / "fits").rglob("rmbil.zip"))
+    assert len(fits) == 1
+    stamp = fits[0].stat().st_mtime_ns
+    generator_tuning.main([*common, *BASE, "--name", "plain"])  # finished: skipped
+    assert fits[0].stat().st_mtime_ns == stamp
+    with pytest.raises(ValueError, match="fitted with"):
+        generator_tuning.main([*common, "--name", "other"])  # the default base settings: not the stored fit's
+    with pytest.raises(SystemExit):
+        generator_tuning.main([*common, *BASE, "--name", "x", "--set", "eval_gains=[1.0]"])  # not a CVAE setting
+
+
+def test_a_fresh_generator_is_seeded_and_keeps_the_step_scale(tmp_path: Path) -> None:
+    from sb3_rmbil import RMBIL, demos
+
+    model = RMBIL(demos.load("FetchReach-v2", 2), preset="tiny", windows_per_epoch=256)
+    model.generator.step_scale.fill_(0.5)
+    a = generator_tuning.with_fresh_generator(model, {}, 7)
+    b = generator_tuning.with_fresh_generator(model, {"generator_weight_decay": 1.0}, 7)
+    for p, q in zip(a.generator.parameters(), b.generator.parameters(), strict=True):
+        assert torch.equal(p, q)
+    assert torch.all(a.generator.step_scale == 0.5) and b.config.generator_weight_decay == 1.0
