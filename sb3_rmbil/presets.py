@@ -84,7 +84,8 @@ class RMBILConfig:
             along the expert's own states. This is beyond the paper, and 0 turns it off.
         generator_noise: Standard deviation of Gaussian noise on the CVAE's condition ``c`` in training (normalized
             units), with the clean next state as target: from a perturbed state the decoder then proposes a reference
-            that leads back onto the demonstrations. Beyond the paper; 0 turns it off.
+            that leads back onto the demonstrations. A goal model's goal dimensions are not perturbed. Beyond the
+            paper; 0 turns it off.
         dynamics_weight_decay: Decoupled weight decay (AdamW) of ``f_theta``, a regularizer of the dynamics.
         generator_weight_decay: Decoupled weight decay (AdamW) of the CVAE, a regularizer of the references.
         horizon_curriculum: Epochs over which the controller phases' horizon grows linearly from 1 to ``horizon``;

@@ -379,10 +379,14 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
             ref = self.generator.reference(self._val.states[batch], deterministic=True)
             return torch.mean((ref - self._val.states[batch + 1]) ** 2)
 
+        noise_scale = torch.full((data.states.shape[-1],), cfg.generator_noise, device=self.device)
+        if self.dynamics.static_dims:  # the goal is given, not a state to lead back from
+            noise_scale[-self.dynamics.static_dims :] = 0.0
+
         def loss_fn(batch: torch.Tensor) -> torch.Tensor:
             condition = data.states[batch]
             if cfg.generator_noise > 0:
-                condition = condition + cfg.generator_noise * torch.randn(
+                condition = condition + noise_scale * torch.randn(
                     condition.shape, generator=self._torch_gen, device=self.device
                 )
             loss, _, _ = self.generator.loss(data.states[batch + 1], condition, cfg.kl_weight)

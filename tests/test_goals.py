@@ -100,6 +100,24 @@ def test_noise_injection_does_not_perturb_the_goal(fetch_model: RMBIL, monkeypat
     assert torch.all(moved[:10] > 0.1) and torch.all(moved[10:] == 0)
 
 
+def test_generator_noise_does_not_perturb_the_goal(fetch_model: RMBIL, monkeypatch) -> None:
+    model = fetch_model.with_settings(generator_noise=0.5)
+    conditions = []
+    original = model.generator.loss
+
+    def spy(x: torch.Tensor, c: torch.Tensor, kl_weight: float = 1.0):
+        conditions.append(c.detach().clone())
+        return original(x, c, kl_weight)
+
+    monkeypatch.setattr(model.generator, "loss", spy)
+    model.train_generator(1, progress_bar=False)
+    goals_seen = torch.cat([c[:, 10:] for c in conditions])
+    observations_seen = torch.cat([c[:, :10] for c in conditions])
+    states = model._data.states
+    assert torch.isin(goals_seen, states[:, 10:]).all()  # every goal value seen is a demonstrated one
+    assert not torch.isin(observations_seen, states[:, :10]).any()
+
+
 def test_with_settings_rebuilds_the_windows_of_a_goal_model(fetch_model: RMBIL) -> None:
     held_out = fetch_model.with_settings(validation_fraction=0.3, horizon=3)
     assert held_out._val is not None and held_out._data.states.shape[-1] == 13
