@@ -22,9 +22,7 @@ of :class:`~sb3_rmbil.presets.RMBILConfig`), on that model, and writes one cell
 
 from __future__ import annotations
 
-import argparse
 import json
-import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -34,9 +32,8 @@ import torch
 from imitation.data import types
 
 from benchmarks import methods as M
-from benchmarks.ablations.goal_tuning import learner_settings
+from benchmarks.ablations.goal_tuning import learner_settings, rate, tuning_parser, write_cells
 from benchmarks.harness.cells import demo_indices, load_demos, n_shipped
-from benchmarks.seeds import TUNE_EVAL_SEED, TUNING_SEEDS_FROM, eval_seed
 from sb3_rmbil import RMBIL, goals
 from sb3_rmbil.generator import CVAEGenerator
 from sb3_rmbil.presets import check_fields
@@ -115,57 +112,36 @@ def run_cell(
     model = with_fresh_generator(base, overrides, seed)
     phase = model.train_generator(progress_bar=False)
     held = load_demos(env_id, [i for i in range(pool) if i not in indices][:HELDOUT_DEMOS])
-    start = time.perf_counter()
-    rated = M.evaluate_episodes(model.policy, env_id, episodes, eval_seed(TUNE_EVAL_SEED, seed))
-    record = dict(
+    return dict(
         env_id=env_id,
         overrides=overrides,
         n_demos=n_demos,
         seed=seed,
-        eval_seed=eval_seed(TUNE_EVAL_SEED, seed),
         base_settings=base_settings,
         base_fit_seconds=base_seconds,
         generator=dict(epochs=phase.epochs, status=phase.status, seconds=phase.seconds, loss=phase.loss),
-        eval_seconds=time.perf_counter() - start,
         **offline_scores(model, held),
-        mean_return=float(np.mean(rated["returns"])),
-        **rated,
+        **rate(model.policy, env_id, episodes, seed),
     )
-    if "successes" in rated:
-        record["success_rate"] = float(np.mean(rated["successes"]))
-    return record
 
 
 def main(argv: list[str] | None = None) -> None:
     """Command-line entry point."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--env", required=True)
-    parser.add_argument("--demos", type=int, default=20)
-    parser.add_argument("--seeds", default="101,102", help="comma-separated training seeds (>= 100)")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="an RMBILConfig field")
+    parser = tuning_parser(
+        __doc__.split("\n\n")[0], Path(__file__).resolve().parents[1] / "results" / "generator_tuning", "101,102"
+    )
     parser.add_argument("--base-set", action="append", default=[], metavar="KEY=VALUE", help="a setting of the base RMBIL fit")
-    parser.add_argument("--name", required=True, help="name of the variant (its folder)")
-    parser.add_argument("--episodes", type=int, default=50)
-    parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[1] / "results" / "generator_tuning")
     args = parser.parse_args(argv)
-    seeds = [int(s) for s in args.seeds.split(",")]
-    if min(seeds) < TUNING_SEEDS_FROM:
-        parser.error(f"tuning seeds start at {TUNING_SEEDS_FROM}; harness runs train with 0, 1, 2, ...")
     overrides = learner_settings("rmbil", args.set).get("overrides", {})
     check_fields(overrides)
     if len(overrides) != len(args.set):
         parser.error("every --set item must be a field of RMBILConfig (the generator's settings)")
     base_settings = learner_settings("rmbil", args.base_set)
-    torch.set_num_threads(1)
-    for seed in seeds:
-        path = args.out / args.env / args.name / f"n{args.demos}_s{seed}.json"
-        if path.exists():
-            continue
-        record = run_cell(args.out, args.env, overrides, args.demos, seed, args.episodes, base_settings)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with open(path, "x") as f:
-            json.dump(record, f, indent=1)
-        print(path, record.get("success_rate"), round(record["mean_return"], 2), f"R2 {record['action_r2']:.3f}", flush=True)
+    write_cells(
+        parser,
+        args,
+        lambda seed: run_cell(args.out, args.env, overrides, args.demos, seed, args.episodes, base_settings),
+    )
 
 
 if __name__ == "__main__":

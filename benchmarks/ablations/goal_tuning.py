@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -43,56 +44,80 @@ def learner_settings(method: str, items: list[str]) -> dict[str, Any]:
     return apply_overrides(settings, [f"{method}.{item}" for item in items])[method]
 
 
-def run_cell(env_id: str, method: str, settings: dict[str, Any], n_demos: int, seed: int, episodes: int) -> dict:
-    """Fits and rates one cell; returns its record."""
-    indices = demo_indices(n_demos, seed, n_shipped(env_id))
-    learner = M.make_learner(method, **settings)
-    info = learner.fit(load_demos(env_id, indices), env_id, seed, progress_bar=False)
+def rate(policy: Any, env_id: str, episodes: int, seed: int) -> dict[str, Any]:
+    """``policy`` on ``episodes`` episodes of training seed ``seed``'s tuning stream: the stream's first seed, the
+    seconds taken, the mean return, the per-episode outcomes of ``evaluate_episodes`` and, on a goal task, the
+    success rate."""
     start = time.perf_counter()
-    out = M.evaluate_episodes(learner.policy, env_id, episodes, eval_seed(TUNE_EVAL_SEED, seed))
-    record = dict(
-        env_id=env_id,
-        method=method,
-        settings=settings,
-        n_demos=n_demos,
-        seed=seed,
+    out = M.evaluate_episodes(policy, env_id, episodes, eval_seed(TUNE_EVAL_SEED, seed))
+    rated = dict(
         eval_seed=eval_seed(TUNE_EVAL_SEED, seed),
-        fit_seconds=info["fit_seconds"],
         eval_seconds=time.perf_counter() - start,
         mean_return=float(np.mean(out["returns"])),
         **out,
     )
     if "successes" in out:
-        record["success_rate"] = float(np.mean(out["successes"]))
-    return record
+        rated["success_rate"] = float(np.mean(out["successes"]))
+    return rated
 
 
-def main(argv: list[str] | None = None) -> None:
-    """Command-line entry point."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def run_cell(env_id: str, method: str, settings: dict[str, Any], n_demos: int, seed: int, episodes: int) -> dict:
+    """Fits and rates one cell; returns its record."""
+    indices = demo_indices(n_demos, seed, n_shipped(env_id))
+    learner = M.make_learner(method, **settings)
+    info = learner.fit(load_demos(env_id, indices), env_id, seed, progress_bar=False)
+    return dict(
+        env_id=env_id,
+        method=method,
+        settings=settings,
+        n_demos=n_demos,
+        seed=seed,
+        fit_seconds=info["fit_seconds"],
+        **rate(learner.policy, env_id, episodes, seed),
+    )
+
+
+def tuning_parser(description: str, out: Path, seeds: str) -> argparse.ArgumentParser:
+    """The options of every tuning-cell script: ``--env``, ``--demos``, ``--seeds``, ``--set``, ``--name``,
+    ``--episodes`` and ``--out`` (default ``out``)."""
+    parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--env", required=True)
-    parser.add_argument("--method", default="rmbil")
     parser.add_argument("--demos", type=int, default=20)
-    parser.add_argument("--seeds", default="100,101", help="comma-separated training seeds (>= 100)")
+    parser.add_argument("--seeds", default=seeds, help="comma-separated training seeds (>= 100)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--name", required=True, help="name of the variant (its folder)")
     parser.add_argument("--episodes", type=int, default=50)
-    parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[1] / "results" / "goal_tuning")
-    args = parser.parse_args(argv)
+    parser.add_argument("--out", type=Path, default=out)
+    return parser
+
+
+def write_cells(parser: argparse.ArgumentParser, args: argparse.Namespace, make_record: Callable[[int], dict]) -> None:
+    """Writes the cell ``<out>/<env>/<name>/n<N>_s<seed>.json`` of every tuning seed of ``args.seeds`` with
+    ``make_record(seed)``, once: a finished cell is skipped. Exits through ``parser`` for a seed below 100."""
     seeds = [int(s) for s in args.seeds.split(",")]
     if min(seeds) < TUNING_SEEDS_FROM:
         parser.error(f"tuning seeds start at {TUNING_SEEDS_FROM}; harness runs train with 0, 1, 2, ...")
-    settings = learner_settings(args.method, args.set)
     torch.set_num_threads(1)
     for seed in seeds:
         path = args.out / args.env / args.name / f"n{args.demos}_s{seed}.json"
         if path.exists():
             continue
-        record = run_cell(args.env, args.method, settings, args.demos, seed, args.episodes)
+        record = make_record(seed)
         path.parent.mkdir(parents=True, exist_ok=True)
         with open(path, "x") as f:
             json.dump(record, f, indent=1)
-        print(path, record.get("success_rate"), round(record["mean_return"], 2), f"{record['fit_seconds']:.0f} s", flush=True)
+        print(path, record.get("success_rate"), round(record["mean_return"], 2), flush=True)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Command-line entry point."""
+    parser = tuning_parser(
+        __doc__.split("\n\n")[0], Path(__file__).resolve().parents[1] / "results" / "goal_tuning", "100,101"
+    )
+    parser.add_argument("--method", default="rmbil")
+    args = parser.parse_args(argv)
+    settings = learner_settings(args.method, args.set)
+    write_cells(parser, args, lambda seed: run_cell(args.env, args.method, settings, args.demos, seed, args.episodes))
 
 
 if __name__ == "__main__":
