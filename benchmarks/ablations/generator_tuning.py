@@ -8,9 +8,11 @@ Example::
 The generator is RMBIL's last phase, and nothing before it depends on its settings, so a variant of the generator
 needs no new Neural ODE or controller. The first variant run on a seed fits the harness's RMBIL learner (with the
 settings of the goal runs, :data:`benchmarks.ablations.goal_tuning.GOAL_RUN_SETTINGS`) on the demonstrations the
-harness would pick for that seed and keeps it (``<out>/fits/<env>/n<N>_s<seed>/rmbil.zip``, not committed). Every
-variant then trains a fresh CVAE, initialized with the seed, with the base's settings and its ``--set`` items (fields
-of :class:`~sb3_rmbil.presets.RMBILConfig`), on that model, and writes one cell
+harness would pick for that seed (``--base-set`` items change its settings) and keeps it
+(``<out>/fits/<env>/n<N>_s<seed>/rmbil.zip``, not committed). Every variant then loads it and trains a fresh CVAE,
+initialized with the seed, with the base's settings and its ``--set`` items (fields of
+:class:`~sb3_rmbil.presets.RMBILConfig`); so all variants of a seed share initial weights and batch draws. It writes
+one cell
 (``<out>/<env>/<name>/n<N>_s<seed>.json``, written once; a finished cell is skipped). A cell holds:
 
 * the policy's returns (and successes on a goal task) on 50 episodes of the tuning stream
@@ -59,13 +61,14 @@ def base_model(
                 f"{path} was fitted with {stored['base_settings']}, not {settings}: pass another --out for other "
                 "--base-set items."
             )
-        return RMBIL.load(path, demonstrations=demos), stored["fit_seconds"]
+        return RMBIL.load(path, demonstrations=demos, rng=np.random.default_rng(seed)), stored["fit_seconds"]
     learner = M.make_learner("rmbil", **settings)
     fit = learner.fit(demos, env_id, seed, progress_bar=False)
     path.parent.mkdir(parents=True, exist_ok=True)
     learner.model.save(path)
     info.write_text(json.dumps(dict(fit, base_settings=settings), indent=1, default=str))
-    return learner.model, fit["fit_seconds"]
+    # Loaded with a seeded generator, not the model in memory, so every variant (this one too) draws the same batches.
+    return RMBIL.load(path, demonstrations=demos, rng=np.random.default_rng(seed)), fit["fit_seconds"]
 
 
 def with_fresh_generator(base: RMBIL, overrides: dict[str, Any], seed: int) -> RMBIL:

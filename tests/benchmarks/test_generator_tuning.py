@@ -28,6 +28,9 @@ def test_variants_share_the_base_fit_and_differ_only_in_the_cvae(tmp_path: Path)
     fits = list((tmp_path / "fits").rglob("rmbil.zip"))
     assert len(fits) == 1
     stamp = fits[0].stat().st_mtime_ns
+    generator_tuning.main([*common, *BASE, "--name", "plain_again"])  # the same variant, on the loaded fit
+    again = json.loads((tmp_path / "FetchReach-v2" / "plain_again" / "n2_s100.json").read_text())
+    assert again["reference_mse"] == plain["reference_mse"]  # same initial weights and batch draws
     generator_tuning.main([*common, *BASE, "--name", "plain"])  # finished: skipped
     assert fits[0].stat().st_mtime_ns == stamp
     with pytest.raises(ValueError, match="fitted with"):
