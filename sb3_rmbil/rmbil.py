@@ -363,10 +363,7 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
         cfg = self.config
         self._require_data()
         n_epochs = 0 if cfg.sigma_x == 0 else (cfg.robust_epochs if n_epochs is None else n_epochs)
-        sigma: float | torch.Tensor = cfg.sigma_x
-        if self.dynamics.static_dims:  # a goal is a context, not a state a disturbance moves
-            sigma = torch.full((self.observation_space.shape[0],), cfg.sigma_x, device=self.device)
-            sigma[-self.dynamics.static_dims :] = 0.0
+        sigma = self._goal_exempt(cfg.sigma_x)
         noise = StateNoiseInjection(sigma, cfg.noise_mode, cfg.noise_target, generator=self._torch_gen)
         with frozen([self.dynamics]):
             return self._run(self._controller_phase("robust", n_epochs, cfg.robust_tol, noise), progress_bar)
@@ -379,9 +376,7 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
             ref = self.generator.reference(self._val.states[batch], deterministic=True)
             return torch.mean((ref - self._val.states[batch + 1]) ** 2)
 
-        noise_scale = torch.full((data.states.shape[-1],), cfg.generator_noise, device=self.device)
-        if self.dynamics.static_dims:  # the goal is given, not a state to lead back from
-            noise_scale[-self.dynamics.static_dims :] = 0.0
+        noise_scale = self._goal_exempt(cfg.generator_noise)
 
         def loss_fn(batch: torch.Tensor) -> torch.Tensor:
             condition = data.states[batch]
@@ -405,6 +400,15 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
             validation=self._validation(reference_error, pairs=True),
         )
         return self._run(phase, progress_bar)
+
+    def _goal_exempt(self, std: float) -> float | torch.Tensor:
+        """A noise standard deviation on the normalized state: ``std`` itself, or for a goal-conditioned model ``std``
+        per dimension with 0 on the goal's, since a goal is a given context that no disturbance moves."""
+        if not self.dynamics.static_dims:
+            return std
+        per_dim = torch.full((self.observation_space.shape[0],), std, device=self.device)
+        per_dim[-self.dynamics.static_dims :] = 0.0
+        return per_dim
 
     @property
     def _tol_scale(self) -> float:
