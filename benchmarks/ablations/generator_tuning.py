@@ -36,9 +36,9 @@ from imitation.data import types
 from benchmarks import methods as M
 from benchmarks.ablations.goal_tuning import learner_settings, rate, tuning_parser, write_cells
 from benchmarks.harness.cells import demo_indices, load_demos, n_shipped
+from benchmarks.methods.policies import flat_part
 from sb3_rmbil import RMBIL, goals
 from sb3_rmbil.generator import CVAEGenerator
-from sb3_rmbil.presets import check_fields
 
 #: Held-out demonstrations scored offline per cell (the first ones not trained on).
 HELDOUT_DEMOS = 30
@@ -61,14 +61,17 @@ def base_model(
                 f"{path} was fitted with {stored['base_settings']}, not {settings}: pass another --out for other "
                 "--base-set items."
             )
-        return RMBIL.load(path, demonstrations=demos, rng=np.random.default_rng(seed)), stored["fit_seconds"]
-    learner = M.make_learner("rmbil", **settings)
-    fit = learner.fit(demos, env_id, seed, progress_bar=False)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    learner.model.save(path)
-    info.write_text(json.dumps(dict(fit, base_settings=settings), indent=1, default=str))
-    # Loaded with a seeded generator, not the model in memory, so every variant (this one too) draws the same batches.
-    return RMBIL.load(path, demonstrations=demos, rng=np.random.default_rng(seed)), fit["fit_seconds"]
+        seconds = stored["fit_seconds"]
+    else:
+        learner = M.make_learner("rmbil", **settings)
+        fit = learner.fit(demos, env_id, seed, progress_bar=False)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        learner.model.save(path)
+        info.write_text(json.dumps(dict(fit, base_settings=settings), indent=1, default=str))
+        seconds = fit["fit_seconds"]
+    # Always loaded with a seeded generator (a fresh fit too, not the model in memory): every variant draws the same
+    # batches.
+    return RMBIL.load(path, demonstrations=demos, rng=np.random.default_rng(seed)), seconds
 
 
 def with_fresh_generator(base: RMBIL, overrides: dict[str, Any], seed: int) -> RMBIL:
@@ -92,7 +95,7 @@ def offline_scores(model: RMBIL, held: Sequence[types.Trajectory]) -> dict[str, 
     acts = np.concatenate([t.acts for t in flat])
     x, x_next = model.obs_normalizer(obs), model.obs_normalizer(nxt)
     ref = model.generator.reference(x, deterministic=True)
-    pred = model.act_normalizer.inverse(model.controller.track(x, ref, model.config.gain)).cpu().numpy()
+    pred = flat_part(model.policy)(obs, deterministic=True).cpu().numpy()  # the deployed policy, before SB3's clip
     pred = np.clip(pred, model.action_space.low, model.action_space.high)
     r2 = 1 - ((pred - acts) ** 2).sum() / ((acts - acts.mean(0)) ** 2).sum()
     return dict(reference_mse=float(torch.mean((ref - x_next) ** 2)), action_r2=float(r2))
@@ -135,8 +138,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--base-set", action="append", default=[], metavar="KEY=VALUE", help="a setting of the base RMBIL fit")
     args = parser.parse_args(argv)
-    overrides = learner_settings("rmbil", args.set).get("overrides", {})
-    check_fields(overrides)
+    overrides = learner_settings("rmbil", args.set).get("overrides", {})  # each key checked as an RMBILConfig field
     if len(overrides) != len(args.set):
         parser.error("every --set item must be a field of RMBILConfig (the generator's settings)")
     base_settings = learner_settings("rmbil", args.base_set)
