@@ -69,3 +69,49 @@ class CVAEGenerator(nn.Module):
         shape = (*c.shape[:-1], self.latent_dim)
         z = torch.zeros(shape, dtype=c.dtype, device=c.device) if deterministic else torch.randn(shape, device=c.device)
         return self.decode(z, c)
+
+
+class CVAEEnsemble(nn.Module):
+    """Several CVAEs, each trained alone, whose references are averaged (beyond the paper).
+
+    Why: on Hopper, CVAEs trained on one fit's pairs with different initial weights gave that fit's same Neural ODE
+    and controller normalized returns from 0.21 to 0.99, and their held-out errors could not tell the good ones apart;
+    the mean of 5 references did better than the mean member (``docs/results.md``, "Part of a fit's luck is its CVAE
+    alone"). Each member keeps its own loss of Eq. (20) and its own draws of ``z``; only the reference the controller tracks is
+    their mean.
+
+    Args:
+        members: CVAEs of one state size and latent size.
+
+    Raises:
+        ValueError: For no members or members of different sizes.
+    """
+
+    def __init__(self, members: Sequence[CVAEGenerator]):
+        super().__init__()
+        if not members:
+            raise ValueError("A CVAE ensemble needs at least one member.")
+        first = members[0]
+        if any((m.state_dim, m.latent_dim) != (first.state_dim, first.latent_dim) for m in members):
+            raise ValueError("The members of a CVAE ensemble must share their state and latent sizes.")
+        self.state_dim, self.latent_dim = first.state_dim, first.latent_dim
+        self.members = nn.ModuleList(members)
+
+    def loss(
+        self, x: torch.Tensor, c: torch.Tensor, kl_weight: float = 1.0
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The mean over members of each one's negative ELBO (:meth:`CVAEGenerator.loss`) on the same batch.
+
+        A member's gradient is that of its own loss (divided by the number of members, which Adam does not see), so
+        training the ensemble on this loss trains each member alone on the same batches.
+
+        Returns:
+            ``(loss, reconstruction, kl)``, each a mean over members.
+        """
+        terms = [m.loss(x, c, kl_weight) for m in self.members]
+        loss, recon, kl = (torch.stack(t).mean() for t in zip(*terms, strict=True))
+        return loss, recon, kl
+
+    def reference(self, c: torch.Tensor, deterministic: bool = True) -> torch.Tensor:
+        """The mean of the members' proposed ``x_r(t+1)`` (each with its own ``z``)."""
+        return torch.stack([m.reference(c, deterministic) for m in self.members]).mean(dim=0)

@@ -88,6 +88,9 @@ class RMBILConfig:
             paper; 0 turns it off.
         dynamics_weight_decay: Decoupled weight decay (AdamW) of ``f_theta``, a regularizer of the dynamics.
         generator_weight_decay: Decoupled weight decay (AdamW) of the CVAE, a regularizer of the references.
+        generator_members: CVAEs trained one after the other on the same pairs, from their own initial weights; the
+            policy tracks the mean of their references (:class:`~sb3_rmbil.generator.CVAEEnsemble`). Beyond the paper:
+            one CVAE's training noise alone can make or break a fit. 1 (the paper) trains one.
         horizon_curriculum: Epochs over which the controller phases' horizon grows linearly from 1 to ``horizon``;
             0 uses ``horizon`` from the first epoch.
         windows_per_epoch: If set, an epoch is this many windows drawn with replacement, so its cost does not depend
@@ -142,6 +145,7 @@ class RMBILConfig:
     generator_noise: float = 0.0
     dynamics_weight_decay: float = 0.0
     generator_weight_decay: float = 0.0
+    generator_members: int = 1
     horizon_curriculum: int = 0
     windows_per_epoch: int | None = None
     max_grad_norm: float | None = 10.0
@@ -184,6 +188,7 @@ class RMBILConfig:
 _RANGES: tuple[tuple[tuple[str, ...], float, bool], ...] = (
     (("dynamics_lr", "controller_lr", "generator_lr", "rtol", "atol", "max_grad_norm"), 0, True),
     (("horizon", "batch_size", "latent_dim", "substeps", "lr_decay_every", "windows_per_epoch"), 1, False),
+    (("generator_members",), 1, False),
     (("dynamics_epochs", "controller_epochs", "robust_epochs", "generator_epochs", "horizon_curriculum"), 0, False),
     (("dynamics_tol", "controller_tol", "robust_tol", "generator_tol", "kl_weight"), 0, False),
     (("action_consistency", "generator_noise", "dynamics_weight_decay", "patience", "min_improvement"), 0, False),
@@ -230,6 +235,7 @@ ARCHITECTURE_FIELDS: tuple[str, ...] = (
     "generator_hidden",
     "activation",
     "latent_dim",
+    "generator_members",
 )
 
 #: Fields that say how the trained Neural ODE is integrated: changing them changes the model the controller was

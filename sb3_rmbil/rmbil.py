@@ -42,7 +42,7 @@ from sb3_rmbil.dataset import (
     validate_demonstrations,
 )
 from sb3_rmbil.dynamics import ActuatedNeuralODE
-from sb3_rmbil.generator import CVAEGenerator
+from sb3_rmbil.generator import CVAEEnsemble, CVAEGenerator
 from sb3_rmbil.model_file import ModelFileMixin
 from sb3_rmbil.noise_injection import StateNoiseInjection
 from sb3_rmbil.normalization import Normalizer
@@ -160,7 +160,8 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
             static_dims=goals.goal_dim(self.goal_space) if self.goal_space is not None else 0,
         ).to(self.device)
         self.controller = NDIController(n, m, cfg.controller_hidden, cfg.activation, cfg.gain).to(self.device)
-        self.generator = CVAEGenerator(n, cfg.latent_dim, cfg.generator_hidden, cfg.activation).to(self.device)
+        cvaes = [CVAEGenerator(n, cfg.latent_dim, cfg.generator_hidden, cfg.activation) for _ in range(cfg.generator_members)]
+        self.generator: CVAEGenerator | CVAEEnsemble = (cvaes[0] if len(cvaes) == 1 else CVAEEnsemble(cvaes)).to(self.device)
         self._policy = RMBILPolicy(
             self.observation_space,
             self.action_space,
@@ -229,7 +230,9 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
             ]
         )
         step_std = steps.std(dim=0, unbiased=False).clamp_min(1e-3)
-        self.generator.step_scale.copy_(step_std)
+        for cvae in self.generator.modules():
+            if isinstance(cvae, CVAEGenerator):
+                cvae.step_scale.copy_(step_std)
         self.controller.step_scale.copy_(step_std)
         if self.config.time_unit == "sample":
             self.dynamics.output_scale.copy_(step_std)
@@ -369,7 +372,8 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
             return self._run(self._controller_phase("robust", n_epochs, cfg.robust_tol, noise), progress_bar)
 
     def train_generator(self, n_epochs: int | None = None, progress_bar: bool = True) -> PhaseResult:
-        """Trains the CVAE on consecutive state pairs with the loss of Eq. (20)."""
+        """Trains the CVAE on consecutive state pairs with the loss of Eq. (20); with ``generator_members > 1`` every
+        member on the same batches, each with its own loss (:meth:`~sb3_rmbil.generator.CVAEEnsemble.loss`)."""
         data, cfg = self._require_data(), self.config
 
         def reference_error(batch: torch.Tensor, _: torch.Generator) -> torch.Tensor:
