@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
-from sb3_rmbil.generator import CVAEGenerator
+from sb3_rmbil.generator import CVAEEnsemble, CVAEGenerator
 
 
 def test_kl_term_matches_torch_distributions() -> None:
@@ -33,3 +34,35 @@ def test_generator_reference_tracks_the_demonstrations(affine_mbil) -> None:
     err = torch.mean((ref - data.states[data.pairs + 1]) ** 2).item()
     still = torch.mean((data.states[data.pairs] - data.states[data.pairs + 1]) ** 2).item()
     assert err < 0.2 * still  # better than proposing "stay where you are" (measured: about 0.05x)
+
+
+def test_ensemble_reference_is_the_mean_of_its_members() -> None:
+    torch.manual_seed(0)
+    members = [CVAEGenerator(3, latent_dim=2, hidden=(16,)) for _ in range(3)]
+    ensemble = CVAEEnsemble(members)
+    c = torch.randn(5, 3)
+    expected = torch.stack([m.reference(c) for m in members]).mean(0)
+    torch.testing.assert_close(ensemble.reference(c), expected)
+    assert not torch.allclose(members[0].reference(c), expected)  # the members differ: the mean is not one of them
+
+
+def test_ensemble_loss_trains_each_member_on_its_own_loss() -> None:
+    torch.manual_seed(0)
+    ensemble = CVAEEnsemble([CVAEGenerator(3, latent_dim=2, hidden=(16,)) for _ in range(2)])
+    x, c = torch.randn(8, 3), torch.randn(8, 3)
+    torch.manual_seed(1)
+    ensemble.loss(x, c)[0].backward()
+    joint = [p.grad.clone() for p in ensemble.parameters()]
+    ensemble.zero_grad()
+    torch.manual_seed(1)  # the same draws of z, member by member
+    for member in ensemble.members:
+        (member.loss(x, c)[0] / 2).backward()
+    for a, p in zip(joint, ensemble.parameters(), strict=True):
+        torch.testing.assert_close(a, p.grad)
+
+
+def test_ensemble_refuses_no_members_or_mixed_sizes() -> None:
+    with pytest.raises(ValueError, match="at least one"):
+        CVAEEnsemble([])
+    with pytest.raises(ValueError, match="share"):
+        CVAEEnsemble([CVAEGenerator(3, latent_dim=2, hidden=(8,)), CVAEGenerator(3, latent_dim=4, hidden=(8,))])

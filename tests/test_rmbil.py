@@ -327,6 +327,28 @@ def test_generator_weight_decay_shrinks_the_cvae_only(demos) -> None:
         RMBIL(demos, **{**FAST, "generator_weight_decay": -1.0})
 
 
+def test_generator_members_train_an_ensemble_of_cvaes_that_save_and_load(demos, tmp_path) -> None:
+    model = RMBIL(demos, rng=np.random.default_rng(3), **{**FAST, "generator_members": 3})
+    members = model.generator.members
+    assert len(members) == 3 and model.policy.generator is model.generator
+    for member in members:  # every member gets the demonstrations' step spread, not only the first
+        torch.testing.assert_close(member.step_scale, model.controller.step_scale)
+    before = [[p.clone() for p in m.parameters()] for m in members]
+    assert not torch.equal(before[0][0], before[1][0])  # their own initial weights
+    model.train_generator(2, progress_bar=False)
+    for member, weights in zip(members, before, strict=True):
+        assert not all(torch.equal(a, b) for a, b in zip(weights, member.parameters(), strict=True))
+    obs = np.asarray(demos[0].obs[:4], np.float32)
+    model.save(tmp_path / "m.zip")
+    loaded = RMBIL.load(tmp_path / "m.zip")
+    assert loaded.config.generator_members == 3 and len(loaded.generator.members) == 3
+    np.testing.assert_array_equal(
+        loaded.policy.predict(obs, deterministic=True)[0], model.policy.predict(obs, deterministic=True)[0]
+    )
+    with pytest.raises(ValueError, match="generator_members"):
+        RMBIL(demos, **{**FAST, "generator_members": 0})
+
+
 def test_windows_per_epoch_fixes_the_cost_of_an_epoch(demos) -> None:
     model = RMBIL(demos, **{**FAST, "windows_per_epoch": 3 * 256, "batch_size": 256})
     assert model.train_dynamics(2, progress_bar=False).batches == 6

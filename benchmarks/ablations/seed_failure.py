@@ -15,7 +15,9 @@ For the one-model RMBIL fits of one env and number of demonstrations in a harnes
 With ``--members``, the run's ``rmbil`` fits are ensembles (``--set rmbil.n_members=N``): it rates each member alone
 and the ensemble on the tuning stream (``ensemble_members_<env>_n<demos>.md``). With ``--singles`` it only rates each
 single fit on the tuning stream, beside its harness return (``single_fits_<env>_n<demos>.md``): the comparison with
-ensemble members alone, which are single fits of the same seeds.
+ensemble members alone, which are single fits of the same seeds. With ``--generators``, the run's single fits carry
+several CVAEs (``--set rmbil.generator_members=N``): it rates each CVAE alone with the fit's own Neural ODE and
+controller, and the mean reference the fit deploys, on the tuning stream (``generator_members_<env>_n<demos>.md``).
 
 Returns are on the tuning stream (:data:`benchmarks.seeds.TUNE_EVAL_SEED`), never the harness's evaluation stream;
 the fits' harness returns are read from the run's cells. Run::
@@ -40,8 +42,10 @@ import torch
 from benchmarks.harness.storage import env_tag
 from benchmarks.methods.evaluation import evaluate_returns
 from benchmarks.seeds import TUNE_EVAL_SEED
-from sb3_rmbil import RMBIL, RMBILEnsemble, demos
+from sb3_rmbil import RMBIL, RMBILEnsemble, demos, goals
 from sb3_rmbil.diagnostics import implied_action_error, model_rollout, open_loop_error
+from sb3_rmbil.generator import CVAEEnsemble, CVAEGenerator
+from sb3_rmbil.policies import RMBILPolicy
 
 #: Distance (normalized state units) to the nearest demonstrated state beyond which a state is "off the data".
 OFF_DATA = 1.0
@@ -192,6 +196,63 @@ def single_fits(run: Path, env_id: str, n_demos: int, episodes: int = 20) -> dic
     return dict(env_id=env_id, n_demos=n_demos, run=str(run), fits=out)
 
 
+def _policy_with(model: RMBIL, cvae: CVAEGenerator) -> RMBILPolicy | goals.GoalConditionedPolicy:
+    """``model``'s inference policy with ``cvae`` proposing the references instead of the fit's own generator."""
+    policy = RMBILPolicy(
+        model.observation_space,
+        model.action_space,
+        model.controller,
+        cvae,
+        model.obs_normalizer,
+        model.act_normalizer,
+        gain=model.config.gain,
+    )
+    return goals.GoalConditionedPolicy(model.goal_space, policy) if model.goal_space is not None else policy
+
+
+def generator_members(run: Path, env_id: str, n_demos: int, episodes: int = 20) -> dict:
+    """Each CVAE of the single ``rmbil`` fits ``n<n_demos>_s*`` of ``run`` alone, and their mean reference (the fit's
+    own policy), on the tuning stream, beside the fit's harness return."""
+    fit_root, names = _finished_fits(run, env_id, n_demos)
+    out = {}
+    for name in names:
+        model = RMBIL.load(fit_root / name / "rmbil.zip", device="cpu")
+        if not isinstance(model.generator, CVAEEnsemble):
+            raise SystemExit(f"{fit_root / name} has one CVAE; --generators needs fits with generator_members > 1.")
+        members = []
+        for cvae in model.generator.members:
+            returns, _ = evaluate_returns(_policy_with(model, cvae), env_id, episodes, TUNE_EVAL_SEED)
+            members.append(_normalized_mean(env_id, returns))
+        returns, _ = evaluate_returns(model.policy, env_id, episodes, TUNE_EVAL_SEED)
+        cell = json.loads((run / "demos" / "cells" / env_tag(env_id) / "rmbil" / f"{name}.json").read_text())
+        variant = next(v for k, v in cell["variants"].items() if k in ("rmbil", f"rmbil[K={model.config.gain:g}]"))
+        out[name] = dict(
+            members=members,
+            mean_reference=_normalized_mean(env_id, returns),
+            harness=_normalized_mean(env_id, variant["returns"]),
+        )
+    return dict(env_id=env_id, n_demos=n_demos, run=str(run), episodes=episodes, cells=out)
+
+
+def generators_to_markdown(result: dict) -> str:
+    """:func:`generator_members` as a Markdown table."""
+    lines = [
+        f"# The CVAEs of single RMBIL fits: {result['env_id']}, {result['n_demos']} demonstrations (`{result['run']}`)",
+        "",
+        f"Normalized return on the tuning stream ({result['episodes']} episodes): each CVAE alone with the fit's Neural ODE "
+        "and controller, their mean, and the fit's policy (the mean reference); then that policy on the harness stream.",
+        "",
+        "| cell | each CVAE alone | mean of those | mean reference, tuning | mean reference, harness |",
+        "|---|---|---|---|---|",
+    ]
+    for name, row in result["cells"].items():
+        alone = " / ".join(f"{v:.3f}" for v in row["members"])
+        lines.append(
+            f"| {name} | {alone} | {np.mean(row['members']):.3f} | {row['mean_reference']:.3f} | {row['harness']:.3f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 def singles_to_markdown(result: dict) -> str:
     """:func:`single_fits` as a Markdown table."""
     lines = [
@@ -255,10 +316,14 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--out", type=Path, default=None, help="output folder (default: the run folder)")
     p.add_argument("--members", action="store_true", help="the run's rmbil fits are ensembles: rate each member")
     p.add_argument("--singles", action="store_true", help="only rate each single fit on the tuning stream")
+    p.add_argument("--generators", action="store_true", help="the fits carry several CVAEs: rate each one alone")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     out = args.out or args.run
-    kind = "ensemble_members" if args.members else "single_fits" if args.singles else "seed_failure"
+    modes = {"ensemble_members": args.members, "single_fits": args.singles, "generator_members": args.generators}
+    if sum(modes.values()) > 1:
+        raise SystemExit("pass at most one of --members, --singles and --generators.")
+    kind = next((k for k, on in modes.items() if on), "seed_failure")
     stem = out / f"{kind}_{env_tag(args.env)}_n{args.demos}"
     for suffix in (".json", ".md"):
         if stem.with_suffix(suffix).exists():
@@ -266,6 +331,9 @@ def main(argv: list[str] | None = None) -> None:
     if args.members:
         result = ensemble_members(args.run, args.env, args.demos, args.episodes)
         table = members_to_markdown(result)
+    elif args.generators:
+        result = generator_members(args.run, args.env, args.demos, args.episodes)
+        table = generators_to_markdown(result)
     elif args.singles:
         result = single_fits(args.run, args.env, args.demos, args.episodes)
         table = singles_to_markdown(result)

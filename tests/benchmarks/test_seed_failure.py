@@ -80,3 +80,24 @@ def test_singles_rate_each_fit_beside_its_harness_return(tiny_run: Path, tmp_pat
     harness = next(iter(cell["variants"].values()))["returns"]
     assert result["fits"]["n1_s0"]["harness"] == pytest.approx(float(np.mean(demos.normalize_return("Hopper-v4", harness))))
     assert "| n1_s0 |" in (tmp_path / "single_fits_Hopper-v4_n1.md").read_text()
+
+
+def test_generators_mode_rates_each_cvae_of_single_fits(tmp_path_factory, tiny_run: Path) -> None:
+    run_dir = tmp_path_factory.mktemp("generators") / "run"
+    config = hconfig.HarnessConfig(
+        run_dir=run_dir,
+        method_settings={"rmbil": dict(overrides={**TINY_RMBIL, "generator_members": 2}, eval_gains=[0.1])},
+        eval_episodes=1,
+        max_demo_steps=50,
+        eval_envs=1,
+        progress=False,
+    )
+    experiments.run_experiments(config, ["demos"], ["Hopper-v4"], ["rmbil"], [1], [0], [1])
+    seed_failure.main(["--run", str(run_dir), "--demos", "1", "--generators", "--episodes", "1"])
+    row = json.loads((run_dir / "generator_members_Hopper-v4_n1.json").read_text())["cells"]["n1_s0"]
+    assert len(row["members"]) == 2 and 0.0 <= row["mean_reference"] <= 1.5
+    assert "| n1_s0 |" in (run_dir / "generator_members_Hopper-v4_n1.md").read_text()
+    with pytest.raises(SystemExit, match="one CVAE"):
+        seed_failure.generator_members(tiny_run, "Hopper-v4", 1, episodes=1)
+    with pytest.raises(SystemExit, match="at most one"):
+        seed_failure.main(["--run", str(run_dir), "--demos", "1", "--generators", "--members", "--out", str(run_dir / "x")])
