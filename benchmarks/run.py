@@ -89,6 +89,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--demos", default=None, help="numbers of demonstrations (default 1,5,10,25,50; quick: 1)")
     p.add_argument("--seeds", type=int, default=None, help="training seeds 0..N-1 (default 3; quick: 1)")
     p.add_argument(
+        "--seed-list", default=None, help="training seeds, comma-separated (e.g. 2: one seed again), instead of --seeds"
+    )
+    p.add_argument(
         "--experiment", default=None, help="demos, robustness, dynamics, comma-separated, or all (default demos; quick: all)"
     )
     p.add_argument("--name", default=None, help="run name: a new folder, or an existing one to resume (default: the time)")
@@ -122,6 +125,22 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def training_seeds(seeds: int | None, seed_list: str | None, default: int) -> list[int]:
+    """The training seeds of ``--seeds N`` (0..N-1) or ``--seed-list`` (those), ``0..default-1`` without either.
+
+    Raises:
+        ValueError: For both flags, a negative seed, a repeated seed or no seed.
+    """
+    if seed_list is None:
+        return list(range(seeds if seeds is not None else default))
+    if seeds is not None:
+        raise ValueError("pass --seeds N (seeds 0..N-1) or --seed-list (those seeds), not both")
+    chosen = _ints(seed_list)
+    if not chosen or min(chosen) < 0 or len(set(chosen)) != len(chosen):
+        raise ValueError(f"--seed-list needs distinct seeds >= 0, got {seed_list!r}")
+    return chosen
+
+
 def main(argv: list[str] | None = None) -> dict[str, dict[str, Path]]:
     """Runs the harness; returns the summary paths by experiment."""
     parser = build_parser()
@@ -140,6 +159,7 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, Path]]:
         methods = M.parse_methods(args.methods or ALL_METHODS)
         n_demos = _ints(args.demos) if args.demos else list(preset.demos)
         dyn_demos = _ints(args.dyn_demos) if args.dyn_demos else list(preset.dyn_demos)
+        seeds = training_seeds(args.seeds, args.seed_list, preset.seeds)
         robust_budgets = _ints(args.gail_robust_budgets) if args.gail_robust_budgets else None
         method_settings = apply_overrides(
             preset.method_settings(args.gail_steps, args.gail_checkpoint_every, robust_budgets), args.set
@@ -149,7 +169,6 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, Path]]:
     experiments = (args.experiment or preset.experiments).split(",")
     experiments = list(EXPERIMENTS) if experiments == ["all"] else [e.strip() for e in experiments]
     envs = [e.strip() for e in args.env.split(",") if e.strip()]
-    seeds = list(range(args.seeds if args.seeds is not None else preset.seeds))
     name = args.name or f"{'quick' if args.quick else 'run'}-{datetime.now():%Y%m%d-%H%M%S}"
     harness = dict(preset.harness)
     for key in ("eval_episodes", "robust_episodes", "robust_demos", "dyn_heldout"):

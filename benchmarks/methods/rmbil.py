@@ -17,9 +17,9 @@ from sb3_rmbil import RMBIL, RMBILEnsemble, goals
 from sb3_rmbil.dataset import action_excitation
 from sb3_rmbil.presets import make_config
 
-#: Settings (``n_members``) and configuration fields (``time_unit``) added after run folders existed, with the value
-#: that means what the folders written before them hold.
-_LEGACY: dict[str, Any] = {"n_members": 1, "time_unit": "period"}
+#: Settings (``n_members``) and configuration fields (``time_unit``, ``generator_members``) added after run folders
+#: existed, with the value that means what the folders written before them hold.
+_LEGACY: dict[str, Any] = {"n_members": 1, "time_unit": "period", "generator_members": 1}
 
 
 def _gain_label(gain: float) -> str:

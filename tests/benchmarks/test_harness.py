@@ -420,6 +420,10 @@ def test_an_rmbil_ensemble_cell_fits_its_members_and_mbil_shares_their_neural_od
     np.testing.assert_array_equal(member0, single.policy.predict(obs, deterministic=True)[0])
     assert not np.allclose(rmbil.policy.predict(obs, deterministic=True)[0], member0)
     assert "n_members" not in single.fingerprint() and config.learner("rmbil").fingerprint()["n_members"] == 2
+    # A field added later is left out at its old meaning, so folders written before it still resume.
+    assert "generator_members" not in single.fingerprint()["config"]
+    five = M.make_learner("rmbil", overrides={**TINY_RMBIL, "generator_members": 5})
+    assert five.fingerprint()["config"]["generator_members"] == 5
 
 
 def test_an_interrupted_ensemble_cell_resumes_from_its_finished_members(tmp_path: Path, monkeypatch) -> None:

@@ -21,6 +21,8 @@ from benchmarks import run
         (["--set", "rmbil.solverr=euler"], "Unknown RMBIL hyperparameter"),
         (["--set", "bc"], "METHOD.KEY=VALUE"),
         (["--set", "rmbil.preset=fastt"], "Unknown preset 'fastt'"),
+        (["--seeds", "2", "--seed-list", "1"], "not both"),
+        (["--seed-list", "1,1"], "distinct seeds >= 0"),
     ],
 )
 def test_usage_errors_exit_2(args, message, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -39,3 +41,12 @@ def test_set_overrides_a_learner_setting_and_an_rmbil_field() -> None:
     assert settings["bc"]["n_members"] == 3 and settings["rmbil"]["overrides"]["solver"] == "euler"
     assert settings["rmbil"]["preset"] == "rk4" and settings["rmbil"]["n_members"] == 3
     assert "n_members" not in settings["rmbil"]["overrides"]
+
+
+def test_seed_list_picks_training_seeds_and_seeds_counts_them() -> None:
+    assert run.training_seeds(None, "2", default=3) == [2]
+    assert run.training_seeds(None, "4,1", default=3) == [4, 1]
+    assert run.training_seeds(2, None, default=3) == [0, 1]
+    assert run.training_seeds(None, None, default=3) == [0, 1, 2]
+    with pytest.raises(ValueError, match="distinct"):
+        run.training_seeds(None, "-1", default=3)
