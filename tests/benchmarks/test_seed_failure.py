@@ -16,19 +16,23 @@ from sb3_rmbil import demos
 from tests.harness_settings import TINY_RMBIL
 
 
-@pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory) -> Path:
-    run_dir = tmp_path_factory.mktemp("seed_failure") / "run"
+def _tiny_run(run_dir: Path, seeds: list[int], overrides: dict = TINY_RMBIL, **settings) -> Path:
+    """A run folder with the one-demonstration ``rmbil`` cells of ``seeds`` (tiny fits, one episode each)."""
     config = hconfig.HarnessConfig(
         run_dir=run_dir,
-        method_settings={"rmbil": dict(overrides=TINY_RMBIL, eval_gains=[0.1])},
+        method_settings={"rmbil": dict(overrides=overrides, eval_gains=[0.1], **settings)},
         eval_episodes=1,
         max_demo_steps=50,
         eval_envs=1,
         progress=False,
     )
-    experiments.run_experiments(config, ["demos"], ["Hopper-v4"], ["rmbil"], [1], [0, 1], [1])
+    experiments.run_experiments(config, ["demos"], ["Hopper-v4"], ["rmbil"], [1], seeds, [1])
     return run_dir
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory) -> Path:
+    return _tiny_run(tmp_path_factory.mktemp("seed_failure") / "run", [0, 1])
 
 
 def test_analysis_reports_every_fit_and_every_ensemble(tiny_run: Path) -> None:
@@ -57,16 +61,7 @@ def test_cli_refuses_to_overwrite(tiny_run: Path, tmp_path: Path) -> None:
 
 
 def test_members_mode_rates_each_member_of_ensemble_fits(tmp_path_factory) -> None:
-    run_dir = tmp_path_factory.mktemp("members") / "run"
-    config = hconfig.HarnessConfig(
-        run_dir=run_dir,
-        method_settings={"rmbil": dict(overrides=TINY_RMBIL, eval_gains=[0.1], n_members=2)},
-        eval_episodes=1,
-        max_demo_steps=50,
-        eval_envs=1,
-        progress=False,
-    )
-    experiments.run_experiments(config, ["demos"], ["Hopper-v4"], ["rmbil"], [1], [0], [1])
+    run_dir = _tiny_run(tmp_path_factory.mktemp("members") / "run", [0], n_members=2)
     seed_failure.main(["--run", str(run_dir), "--demos", "1", "--members", "--episodes", "1"])
     result = json.loads((run_dir / "ensemble_members_Hopper-v4_n1.json").read_text())
     assert list(result["cells"]["n1_s0"]["members"]) == ["0", str(MEMBER_SEED_STRIDE)]
@@ -83,16 +78,7 @@ def test_singles_rate_each_fit_beside_its_harness_return(tiny_run: Path, tmp_pat
 
 
 def test_generators_mode_rates_each_cvae_of_single_fits(tmp_path_factory, tiny_run: Path) -> None:
-    run_dir = tmp_path_factory.mktemp("generators") / "run"
-    config = hconfig.HarnessConfig(
-        run_dir=run_dir,
-        method_settings={"rmbil": dict(overrides={**TINY_RMBIL, "generator_members": 2}, eval_gains=[0.1])},
-        eval_episodes=1,
-        max_demo_steps=50,
-        eval_envs=1,
-        progress=False,
-    )
-    experiments.run_experiments(config, ["demos"], ["Hopper-v4"], ["rmbil"], [1], [0], [1])
+    run_dir = _tiny_run(tmp_path_factory.mktemp("generators") / "run", [0], {**TINY_RMBIL, "generator_members": 2})
     seed_failure.main(["--run", str(run_dir), "--demos", "1", "--generators", "--episodes", "1"])
     row = json.loads((run_dir / "generator_members_Hopper-v4_n1.json").read_text())["cells"]["n1_s0"]
     assert len(row["members"]) == 2 and 0.0 <= row["mean_reference"] <= 1.5
