@@ -75,10 +75,10 @@ class CVAEEnsemble(nn.Module):
     """Several CVAEs, each trained alone, whose references are averaged (beyond the paper).
 
     Why: on Hopper, CVAEs trained on one fit's pairs with different initial weights gave that fit's same Neural ODE
-    and controller normalized returns from 0.21 to 0.99, and their held-out errors could not tell the good ones apart;
-    the mean of 5 references did better than the mean member (``docs/results.md``, "Part of a fit's luck is its CVAE
-    alone"). Each member keeps its own loss of Eq. (20) and its own draws of ``z``; only the reference the controller tracks is
-    their mean.
+    and controller normalized returns from 0.21 to 0.99, and their held-out errors could not tell the good ones apart.
+    The mean reference of 5 was at least their mean in 8 of 9 harness cells; it does not save a fit whose every CVAE
+    fails (``docs/results.md``, "An ensemble of CVAEs inside one fit"). Each member keeps its own loss of Eq. (20) and
+    its own draws of ``z``; only the reference the controller tracks is their mean.
 
     Args:
         members: CVAEs of one state size and latent size.

@@ -88,9 +88,9 @@ class RMBILConfig:
             paper; 0 turns it off.
         dynamics_weight_decay: Decoupled weight decay (AdamW) of ``f_theta``, a regularizer of the dynamics.
         generator_weight_decay: Decoupled weight decay (AdamW) of the CVAE, a regularizer of the references.
-        generator_members: CVAEs trained one after the other on the same pairs, from their own initial weights; the
-            policy tracks the mean of their references (:class:`~sb3_rmbil.generator.CVAEEnsemble`). Beyond the paper:
-            one CVAE's training noise alone can make or break a fit. 1 (the paper) trains one.
+        generator_members: CVAEs trained together on the same batches, each from its own initial weights with its
+            own loss; the policy tracks the mean of their references (:class:`~sb3_rmbil.generator.CVAEEnsemble`).
+            Beyond the paper: one CVAE's training noise alone can make or break a fit. 1 (the paper) trains one.
         horizon_curriculum: Epochs over which the controller phases' horizon grows linearly from 1 to ``horizon``;
             0 uses ``horizon`` from the first epoch.
         windows_per_epoch: If set, an epoch is this many windows drawn with replacement, so its cost does not depend
