@@ -31,21 +31,24 @@ overwrite them.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import itertools
 import json
+from collections.abc import Iterator
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import torch
+from stable_baselines3.common.policies import BasePolicy
 
 from benchmarks.harness.storage import env_tag
 from benchmarks.methods.evaluation import evaluate_returns
+from benchmarks.methods.policies import flat_part
 from benchmarks.seeds import TUNE_EVAL_SEED
-from sb3_rmbil import RMBIL, RMBILEnsemble, demos, goals
+from sb3_rmbil import RMBIL, RMBILEnsemble, demos
 from sb3_rmbil.diagnostics import implied_action_error, model_rollout, open_loop_error
 from sb3_rmbil.generator import CVAEEnsemble, CVAEGenerator
-from sb3_rmbil.policies import RMBILPolicy
 
 #: Distance (normalized state units) to the nearest demonstrated state beyond which a state is "off the data".
 OFF_DATA = 1.0
@@ -53,6 +56,13 @@ OFF_DATA = 1.0
 
 def _normalized_mean(env_id: str, returns: list[float]) -> float:
     return float(np.mean(demos.normalize_return(env_id, np.asarray(returns))))
+
+
+def _harness_return(run: Path, env_id: str, name: str, model: RMBIL) -> float:
+    """The normalized mean return of the ``rmbil`` cell ``name`` of ``run`` at the fit's training gain."""
+    cell = json.loads((run / "demos" / "cells" / env_tag(env_id) / "rmbil" / f"{name}.json").read_text())
+    variant = next(v for k, v in cell["variants"].items() if k in ("rmbil", f"rmbil[K={model.config.gain:g}]"))
+    return _normalized_mean(env_id, variant["returns"])
 
 
 @torch.no_grad()
@@ -139,11 +149,9 @@ def analyse(run: Path, env_id: str, n_demos: int, episodes: int = 20, real_episo
     starts = np.stack([t.obs[0] for t in held]).astype(np.float32)
     rows = {}
     for name, model in fits.items():
-        cell = json.loads((run / "demos" / "cells" / env_tag(env_id) / "rmbil" / f"{name}.json").read_text())
-        variant = next(v for k, v in cell["variants"].items() if k in ("rmbil", f"rmbil[K={model.config.gain:g}]"))
         inside = model_rollout(model, held, steps=steps, support=[stochastic[i] for i in train_sets[name]] + list(held))
         rows[name] = dict(
-            harness_normalized=_normalized_mean(env_id, variant["returns"]),
+            harness_normalized=_harness_return(run, env_id, name, model),
             offline=dict(
                 heldout_action_mse=_action_mse(model, held[:10]),
                 implied_action_mse=implied_action_error(model, held[:10]),
@@ -190,24 +198,19 @@ def single_fits(run: Path, env_id: str, n_demos: int, episodes: int = 20) -> dic
     for name in names:
         model = RMBIL.load(fit_root / name / "rmbil.zip", device="cpu")
         returns, _ = evaluate_returns(model.policy, env_id, episodes, TUNE_EVAL_SEED)
-        cell = json.loads((run / "demos" / "cells" / env_tag(env_id) / "rmbil" / f"{name}.json").read_text())
-        variant = next(v for k, v in cell["variants"].items() if k in ("rmbil", f"rmbil[K={model.config.gain:g}]"))
-        out[name] = dict(tuning=_normalized_mean(env_id, returns), harness=_normalized_mean(env_id, variant["returns"]))
+        out[name] = dict(tuning=_normalized_mean(env_id, returns), harness=_harness_return(run, env_id, name, model))
     return dict(env_id=env_id, n_demos=n_demos, run=str(run), fits=out)
 
 
-def _policy_with(model: RMBIL, cvae: CVAEGenerator) -> RMBILPolicy | goals.GoalConditionedPolicy:
-    """``model``'s inference policy with ``cvae`` proposing the references instead of the fit's own generator."""
-    policy = RMBILPolicy(
-        model.observation_space,
-        model.action_space,
-        model.controller,
-        cvae,
-        model.obs_normalizer,
-        model.act_normalizer,
-        gain=model.config.gain,
-    )
-    return goals.GoalConditionedPolicy(model.goal_space, policy) if model.goal_space is not None else policy
+@contextlib.contextmanager
+def _tracking(model: RMBIL, cvae: CVAEGenerator) -> Iterator[BasePolicy]:
+    """``model``'s own inference policy with ``cvae`` proposing the references instead of the fit's generator."""
+    flat = flat_part(model.policy)
+    fitted, flat.generator = flat.generator, cvae
+    try:
+        yield model.policy
+    finally:
+        flat.generator = fitted
 
 
 def generator_members(run: Path, env_id: str, n_demos: int, episodes: int = 20) -> dict:
@@ -221,15 +224,14 @@ def generator_members(run: Path, env_id: str, n_demos: int, episodes: int = 20) 
             raise SystemExit(f"{fit_root / name} has one CVAE; --generators needs fits with generator_members > 1.")
         members = []
         for cvae in model.generator.members:
-            returns, _ = evaluate_returns(_policy_with(model, cvae), env_id, episodes, TUNE_EVAL_SEED)
+            with _tracking(model, cvae) as policy:
+                returns, _ = evaluate_returns(policy, env_id, episodes, TUNE_EVAL_SEED)
             members.append(_normalized_mean(env_id, returns))
         returns, _ = evaluate_returns(model.policy, env_id, episodes, TUNE_EVAL_SEED)
-        cell = json.loads((run / "demos" / "cells" / env_tag(env_id) / "rmbil" / f"{name}.json").read_text())
-        variant = next(v for k, v in cell["variants"].items() if k in ("rmbil", f"rmbil[K={model.config.gain:g}]"))
         out[name] = dict(
             members=members,
             mean_reference=_normalized_mean(env_id, returns),
-            harness=_normalized_mean(env_id, variant["returns"]),
+            harness=_harness_return(run, env_id, name, model),
         )
     return dict(env_id=env_id, n_demos=n_demos, run=str(run), episodes=episodes, cells=out)
 
