@@ -70,11 +70,51 @@ class RMBILEnsemblePolicy(FiniteObservationPolicy):
         for member in self.members:
             member.gain = value
 
-    def _predict(self, observation: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
-        actions = torch.stack([m._predict(observation, deterministic) for m in self.members])
+    @property
+    def outer_loop(self) -> str:
+        """The members' outer loop (:data:`sb3_rmbil.policies.OUTER_LOOPS`). Settable: it sets all of them."""
+        return self.members[0].outer_loop
+
+    @outer_loop.setter
+    def outer_loop(self, value: str) -> None:
+        for member in self.members:
+            member.outer_loop = value
+
+    @property
+    def carries_state(self) -> bool:
+        """True with the ``"trajectory"`` outer loop; the state holds one reference per member."""
+        return self.members[0].carries_state
+
+    def _step(
+        self,
+        observation: torch.Tensor,
+        previous: tuple[torch.Tensor, ...] | None,
+        starts: torch.Tensor | None,
+        deterministic: bool,
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
+        """The mean clipped action, and each member's state (one reference per member, in member order).
+
+        Raises:
+            ValueError: If ``previous`` does not hold one reference per member.
+        """
+        if previous is not None and len(previous) != len(self.members):
+            raise ValueError(
+                f"state must hold one reference per member ({len(self.members)}), got {len(previous)}: pass back "
+                "the state that predict returned."
+            )
+        steps = [
+            m._step(observation, None if previous is None else previous[i : i + 1], starts, deterministic)
+            for i, m in enumerate(self.members)
+        ]
+        return self._mean(torch.stack([a for a, _ in steps])), tuple(r for _, state in steps for r in state)
+
+    def _mean(self, actions: torch.Tensor) -> torch.Tensor:
         if self._clip:
             actions = torch.maximum(torch.minimum(actions, self._high), self._low)
         return actions.mean(dim=0)
+
+    def _predict(self, observation: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
+        return self._mean(torch.stack([m._predict(observation, deterministic) for m in self.members]))
 
     def forward(self, observation: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
         return self._predict(observation, deterministic)

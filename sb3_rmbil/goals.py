@@ -177,6 +177,20 @@ class GoalConditionedPolicy(FiniteObservationPolicy):
     def gain(self, value: Any) -> None:
         self.flat_policy.gain = value
 
+    @property
+    def outer_loop(self) -> str:
+        """The flat policy's outer loop (RMBIL's, :data:`sb3_rmbil.policies.OUTER_LOOPS`). Settable."""
+        return self.flat_policy.outer_loop
+
+    @outer_loop.setter
+    def outer_loop(self, value: str) -> None:
+        self.flat_policy.outer_loop = value
+
+    @property
+    def carries_state(self) -> bool:
+        """Whether the flat policy carries a state between steps (RMBIL's ``"trajectory"`` loop)."""
+        return bool(getattr(self.flat_policy, "carries_state", False))
+
     def predict(
         self,
         observation: Any,
@@ -190,9 +204,21 @@ class GoalConditionedPolicy(FiniteObservationPolicy):
             raise TypeError(f"This policy takes the env's dict observations with keys {list(GOAL_KEYS)}.")
         return super().predict(observation, state, episode_start, deterministic)
 
+    @staticmethod
+    def _flat(observation: Any) -> torch.Tensor:
+        return torch.cat([observation[key].float() for key in STATE_KEYS], dim=-1)
+
+    def _step(
+        self,
+        observation: Any,
+        previous: tuple[torch.Tensor, ...] | None,
+        starts: torch.Tensor | None,
+        deterministic: bool,
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
+        return self.flat_policy._step(self._flat(observation), previous, starts, deterministic)
+
     def _predict(self, observation: Any, deterministic: bool = False) -> torch.Tensor:
-        flat = torch.cat([observation[key].float() for key in STATE_KEYS], dim=-1)
-        return self.flat_policy._predict(flat, deterministic)
+        return self.flat_policy._predict(self._flat(observation), deterministic)
 
     def forward(self, observation: Any, deterministic: bool = False) -> torch.Tensor:
         return self._predict(observation, deterministic)

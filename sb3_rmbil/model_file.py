@@ -1,7 +1,7 @@
 """The RMBIL model file: what :meth:`RMBIL.save` writes and :meth:`RMBIL.load` reads (a mixin of the trainer).
 
 A model file is a pickle-free archive (:mod:`sb3_rmbil.save_util`) holding the hyperparameters, the spaces, the sample
-period and the inference gain as JSON, and the normalizers and the three networks as tensors. ``archive_parts`` and
+period, the inference gain and outer loop as JSON, and the normalizers and the three networks as tensors. ``archive_parts`` and
 ``from_archive_parts`` give the same two halves to containers that store several models in one file
 (:class:`sb3_rmbil.ensemble.RMBILEnsemble`). Files of older versions are converted on load.
 """
@@ -57,6 +57,7 @@ class ModelFileMixin:
             "observation_space": box_to_json(self.observation_space),
             "action_space": box_to_json(self.action_space),
             "gain": np.asarray(self.policy.gain).tolist(),
+            "outer_loop": self.policy.outer_loop,
             **({"goal_space": goals.space_to_json(self.goal_space)} if self.goal_space is not None else {}),
             "fitted_statistics": self._fitted_statistics,
         }
@@ -134,6 +135,7 @@ class ModelFileMixin:
                     "The file was edited or is damaged: save the model again."
                 ) from None
         model.policy.gain = meta["gain"]
+        model.policy.outer_loop = meta.get("outer_loop", "error")  # files from before the outer loop: Eq. (5)
         model._fitted_statistics = bool(meta.get("fitted_statistics", True))
         if demonstrations is not None:
             model.set_demonstrations(demonstrations)

@@ -2,6 +2,18 @@
 
 ``u = pi'_phi(K_n (x_r - x_t), x_t)`` with ``x_r = decoder(z, x_t)``, ``z = 0`` when deterministic or ``z ~ N(0, I)``
 otherwise. No ODE is solved in the control loop, and the gain ``K_n`` can be changed at any time.
+
+How ``K_n`` enters is the policy's outer loop (:data:`OUTER_LOOPS`):
+
+* ``"error"`` (the paper's Eq. (5), the default): ``nu = K_n (x_r - x_t)``. The reference is the proposed *next*
+  state, so ``x_r - x_t`` is one demonstrated step and ``K_n`` scales the step the controller is asked for: the
+  controller is trained at one gain, and another gain asks it for steps it never saw.
+* ``"trajectory"`` (beyond the paper, issue #15): the feed-forward law of Eq. (6), ``nu = x_r' + K_n (x_r - x)``, in
+  discrete time. The policy keeps the reference ``r_t`` it proposed at the last step (SB3's recurrent ``state``), and
+  asks the controller, at its training gain, for the next state ``r_{t+1} + exp(-K_n) (x_t - r_t)`` with
+  ``r_{t+1} = decoder(z, x_t)``. On the data (``x_t = r_t``) that is the demonstrated step whatever ``K_n``; an error
+  to the reference decays as ``exp(-K_n)`` per sample, so ``K_n`` is a rate per sample: 10 is deadbeat (the
+  ``"error"`` loop at its training gain), 1 removes 63 % of an error per step, 0.1 about 10 %.
 """
 
 from __future__ import annotations
@@ -17,6 +29,16 @@ from stable_baselines3.common.policies import BasePolicy
 from sb3_rmbil.controller import NDIController
 from sb3_rmbil.generator import CVAEEnsemble, CVAEGenerator
 from sb3_rmbil.normalization import Normalizer
+from sb3_rmbil.registry import Registry
+
+#: How ``K_n`` enters the policy (module docstring): name -> what it does.
+OUTER_LOOPS: Registry[str] = Registry(
+    "outer loop",
+    {
+        "error": "nu = K_n (x_r - x_t), x_r the proposed next state (Eq. (5)); stateless",
+        "trajectory": "the reference carried between steps, its error decaying as exp(-K_n) per sample; stateful",
+    },
+)
 
 
 def check_gain(gain: float | Sequence[float] | np.ndarray, state_dim: int) -> torch.Tensor:
@@ -36,7 +58,28 @@ def check_gain(gain: float | Sequence[float] | np.ndarray, state_dim: int) -> to
 
 
 class FiniteObservationPolicy(BasePolicy):
-    """An SB3 ``BasePolicy`` whose ``predict`` refuses observations with NaN or inf (they would give NaN actions)."""
+    """An SB3 ``BasePolicy`` whose ``predict`` refuses observations with NaN or inf (they would give NaN actions).
+
+    A subclass that :attr:`carries_state` implements :meth:`_step`; its ``predict`` then takes and returns SB3's
+    recurrent ``state`` (a tuple of arrays, one row per observation), reset where ``episode_start`` is set, as
+    ``evaluate_policy`` and imitation's ``rollout`` pass them.
+    """
+
+    @property
+    def carries_state(self) -> bool:
+        """Whether ``predict`` needs the ``state`` it returned at the last step (False: SB3's stateless predict)."""
+        return False
+
+    def _step(
+        self,
+        observation: Any,
+        previous: tuple[torch.Tensor, ...] | None,
+        starts: torch.Tensor | None,
+        deterministic: bool,
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
+        """``(actions, state)`` from the last step's ``state`` (None at an episode's start; ``starts`` marks the
+        rows that start one). Implemented by the policies that :attr:`carry state <carries_state>`."""
+        raise NotImplementedError
 
     def predict(
         self,
@@ -49,7 +92,24 @@ class FiniteObservationPolicy(BasePolicy):
         values = observation.values() if isinstance(observation, Mapping) else [observation]
         if not all(np.all(np.isfinite(np.asarray(v))) for v in values):
             raise ValueError("The observation holds NaN or inf; RMBIL's policy would return NaN actions.")
-        return super().predict(observation, state, episode_start, deterministic)
+        if not self.carries_state:
+            return super().predict(observation, state, episode_start, deterministic)
+        # SB3's BasePolicy.predict, with the state going through _step.
+        self.set_training_mode(False)
+        obs_tensor, vectorized_env = self.obs_to_tensor(observation)
+        previous = None
+        if state is not None:
+            previous = tuple(torch.as_tensor(np.asarray(s), dtype=torch.float32, device=self.device) for s in state)
+        starts = None
+        if episode_start is not None:
+            starts = torch.as_tensor(np.asarray(episode_start, dtype=bool), device=self.device).reshape(-1)
+        with torch.no_grad():
+            actions, next_state = self._step(obs_tensor, previous, starts, deterministic)
+        actions = actions.cpu().numpy().reshape((-1, *self.action_space.shape))
+        actions = np.clip(actions, self.action_space.low, self.action_space.high)
+        if not vectorized_env:
+            actions = actions.squeeze(axis=0)
+        return actions, tuple(s.cpu().numpy() for s in next_state)
 
 
 class RMBILPolicy(FiniteObservationPolicy):
@@ -67,6 +127,8 @@ class RMBILPolicy(FiniteObservationPolicy):
         obs_normalizer: State normalization.
         act_normalizer: Action normalization.
         gain: ``K_n`` at inference, scalar or per state dimension.
+        outer_loop: How ``K_n`` enters (:data:`OUTER_LOOPS`): ``"error"`` (Eq. (5)) or ``"trajectory"`` (the
+            feed-forward law; ``predict`` then carries the last reference in SB3's ``state``, see the module).
     """
 
     def __init__(
@@ -78,6 +140,7 @@ class RMBILPolicy(FiniteObservationPolicy):
         obs_normalizer: Normalizer,
         act_normalizer: Normalizer,
         gain: float | Sequence[float] = 0.1,
+        outer_loop: str = "error",
     ) -> None:
         super().__init__(observation_space, action_space)
         self.controller = controller
@@ -85,6 +148,7 @@ class RMBILPolicy(FiniteObservationPolicy):
         self.obs_normalizer = obs_normalizer
         self.act_normalizer = act_normalizer
         self.register_buffer("_gain", check_gain(gain, observation_space.shape[0]))
+        self._outer_loop = OUTER_LOOPS.check(outer_loop)
 
     @property
     def gain(self) -> float | np.ndarray:
@@ -96,18 +160,67 @@ class RMBILPolicy(FiniteObservationPolicy):
     def gain(self, value: float | Sequence[float]) -> None:
         self._gain = check_gain(value, self.observation_space.shape[0]).to(self._gain.device)
 
+    @property
+    def outer_loop(self) -> str:
+        """How ``K_n`` enters (:data:`OUTER_LOOPS`). Settable: ``policy.outer_loop = "trajectory"``."""
+        return self._outer_loop
+
+    @outer_loop.setter
+    def outer_loop(self, value: str) -> None:
+        self._outer_loop = OUTER_LOOPS.check(value)
+
+    @property
+    def carries_state(self) -> bool:
+        """True with the ``"trajectory"`` outer loop: ``predict`` needs the reference it returned last step."""
+        return self._outer_loop == "trajectory"
+
     def reference(self, observation: torch.Tensor, deterministic: bool = True) -> torch.Tensor:
         """The generator's proposed next state ``x_r``, in raw units."""
         x = self.obs_normalizer(observation.float())
         return self.obs_normalizer.inverse(self.generator.reference(x, deterministic))
 
-    def _predict(self, observation: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
+    def _step(
+        self,
+        observation: torch.Tensor,
+        previous: tuple[torch.Tensor, ...] | None,
+        starts: torch.Tensor | None,
+        deterministic: bool,
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
+        """Raw actions and ``(r_{t+1},)``, the proposed reference in raw units (the state of the trajectory loop).
+
+        Raises:
+            ValueError: If ``previous`` is not one reference per observation.
+        """
         x = self.obs_normalizer(observation.float())
         x_ref = self.generator.reference(x, deterministic)
-        return self.act_normalizer.inverse(self.controller.track(x, x_ref, self._gain))
+        if self._outer_loop == "error":
+            u = self.controller.track(x, x_ref, self._gain)
+        else:
+            target = x_ref
+            if previous is not None:
+                if len(previous) != 1 or previous[0].shape != x.shape:
+                    shapes = [tuple(p.shape) for p in previous]
+                    raise ValueError(
+                        f"state must be the ({x.shape[0]}, {x.shape[1]}) reference this policy returned at the last "
+                        f"step, got shapes {shapes}: pass back the state that predict returned for the same envs."
+                    )
+                r = self.obs_normalizer(previous[0])
+                if starts is not None:
+                    r = torch.where(starts[:, None], x, r)
+                target = x_ref + torch.exp(-self._gain) * (x - r)
+            u = self.controller.track(x, target, self.controller.train_gain)
+        return self.act_normalizer.inverse(u), (self.obs_normalizer.inverse(x_ref),)
+
+    def _predict(self, observation: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
+        return self._step(observation, None, None, deterministic)[0]
 
     def forward(self, observation: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
         return self._predict(observation, deterministic)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
-        return dict(observation_space=self.observation_space, action_space=self.action_space, gain=self.gain)
+        return dict(
+            observation_space=self.observation_space,
+            action_space=self.action_space,
+            gain=self.gain,
+            outer_loop=self.outer_loop,
+        )

@@ -76,6 +76,24 @@ def test_gain_is_set_on_every_member(fitted) -> None:
         policy.gain = fitted.config.gain
 
 
+def test_trajectory_loop_keeps_one_reference_per_member(fitted, demos) -> None:
+    policy = fitted.policy
+    obs = np.stack([t.obs[1] for t in demos]).astype(np.float32)
+    error_actions, _ = policy.predict(obs, deterministic=True)
+    try:
+        policy.outer_loop = "trajectory"
+        assert [m.outer_loop for m in policy.members] == ["trajectory"] * 2 and policy.carries_state
+        actions, state = policy.predict(obs, deterministic=True)
+        np.testing.assert_allclose(actions, error_actions, atol=1e-6)
+        assert len(state) == 2 and all(s.shape == obs.shape for s in state)
+        for m, member in enumerate(policy.members):
+            np.testing.assert_allclose(state[m], member.reference(torch.as_tensor(obs)).detach().numpy(), atol=1e-6)
+        with pytest.raises(ValueError, match="one reference per member"):
+            policy.predict(obs, state=state[:1], deterministic=True)
+    finally:
+        policy.outer_loop = "error"
+
+
 def test_save_load_round_trip_and_no_overwrite(tmp_path, demos, fitted) -> None:
     path = fitted.save(tmp_path / "ens")
     loaded = RMBILEnsemble.load(path, device="cpu")

@@ -145,6 +145,24 @@ def test_policy_takes_the_envs_dict_observations(fetch_model: RMBIL) -> None:
     fetch_model.policy.gain = fetch_model.config.gain
 
 
+def test_trajectory_loop_carries_the_flat_reference(fetch_model: RMBIL) -> None:
+    """The goal policy hands the state to the flat policy: one flat reference ``[observation, desired_goal]`` per env."""
+    policy = fetch_model.policy
+    batch = make_vec_env(ENV, n_envs=2, seed=0).reset()
+    error_actions, _ = policy.predict(batch, deterministic=True)
+    try:
+        policy.outer_loop = "trajectory"
+        assert policy.flat_policy.outer_loop == "trajectory" and policy.carries_state
+        actions, state = policy.predict(batch, deterministic=True)
+        np.testing.assert_allclose(actions, error_actions, atol=1e-6)  # no state yet: the error loop's step
+        assert len(state) == 1 and state[0].shape == (2, policy.flat_policy.observation_space.shape[0])
+        policy.gain = 1.0
+        moved, _ = policy.predict(batch, state=(state[0] + 0.05,), deterministic=True)
+        assert not np.allclose(moved, actions)
+    finally:
+        policy.outer_loop, policy.gain = "error", fetch_model.config.gain
+
+
 def test_save_and_load_keep_the_dict_space(fetch_model: RMBIL, tmp_path) -> None:
     path = fetch_model.save(tmp_path / "goal.zip")
     loaded = RMBIL.load(path, device="cpu")

@@ -15,15 +15,23 @@ from benchmarks.methods.evaluation import env_spaces
 from benchmarks.seeds import MEMBER_SEED_STRIDE
 from sb3_rmbil import RMBIL, RMBILEnsemble, goals
 from sb3_rmbil.dataset import action_excitation
+from sb3_rmbil.policies import OUTER_LOOPS
 from sb3_rmbil.presets import make_config
 
 #: Settings (``n_members``) and configuration fields (``time_unit``, ``generator_members``) added after run folders
 #: existed, with the value that means what the folders written before them hold.
-_LEGACY: dict[str, Any] = {"n_members": 1, "time_unit": "period", "generator_members": 1}
+_LEGACY: dict[str, Any] = {
+    "n_members": 1,
+    "time_unit": "period",
+    "generator_members": 1,
+    "eval_outer_loops": ["error"],
+}
 
 
-def _gain_label(gain: float) -> str:
-    return f"K={gain:g}"
+def _variant_label(name: str, gain: float, loop: str, n_gains: int, n_loops: int) -> str:
+    """``rmbil`` alone for one gain of the ``"error"`` loop; else ``rmbil[K=1]``, ``rmbil[K=1,trajectory]``..."""
+    parts = ([f"K={gain:g}"] if n_gains > 1 else []) + ([loop] if loop != "error" else [])
+    return f"{name}[{','.join(parts)}]" if parts else name
 
 
 class RMBILLearner(Learner):
@@ -34,6 +42,9 @@ class RMBILLearner(Learner):
         overrides: Hyperparameter overrides (fields of ``sb3_rmbil.presets.RMBILConfig``).
         eval_gains: ``K_n`` values set at inference (``model.policy.gain = k``); one variant each, named
             ``rmbil[K=k]``. With a single gain the variant is just ``rmbil``.
+        eval_outer_loops: Outer loops set at inference (``model.policy.outer_loop``,
+            :data:`sb3_rmbil.policies.OUTER_LOOPS`); each gain is evaluated with each, and a loop other than
+            ``"error"`` is named in the variant (``rmbil[K=1,trajectory]``).
         device: Torch device.
         n_members: Fits per cell (``sb3_rmbil.RMBILEnsemble``, acting with their mean clipped action); member ``m``
             has seed ``seed + m * MEMBER_SEED_STRIDE``. 1 (the default) is one plain RMBIL fit.
@@ -41,7 +52,12 @@ class RMBILLearner(Learner):
 
     name = "rmbil"
     defaults: ClassVar[dict[str, Any]] = dict(
-        preset="default", overrides={}, eval_gains=[0.1, 1.0, 10.0], device="cpu", n_members=1
+        preset="default",
+        overrides={},
+        eval_gains=[0.1, 1.0, 10.0],
+        eval_outer_loops=["error"],
+        device="cpu",
+        n_members=1,
     )
 
     def fingerprint(self) -> dict[str, Any]:
@@ -117,16 +133,21 @@ class RMBILLearner(Learner):
         return [float(self.model.config.gain)] if gains is None else [float(g) for g in gains]
 
     def variants(self, purpose: str = "demos") -> Iterator[tuple[str, BasePolicy]]:
-        """One variant per gain of ``eval_gains``; the policy's gain is restored afterwards."""
+        """One variant per gain of ``eval_gains`` and outer loop of ``eval_outer_loops``; the policy's gain and loop
+        are restored afterwards."""
         del purpose
         gains = self._gains()
-        saved = self.model.policy.gain
+        loops = OUTER_LOOPS.check_all(self.settings["eval_outer_loops"])
+        policy = self.model.policy
+        saved = policy.gain, policy.outer_loop
         try:
-            for gain in gains:
-                self.model.policy.gain = gain
-                yield (self.name if len(gains) == 1 else f"{self.name}[{_gain_label(gain)}]"), self.model.policy
+            for loop in loops:
+                policy.outer_loop = loop
+                for gain in gains:
+                    policy.gain = gain
+                    yield _variant_label(self.name, gain, loop, len(gains), len(loops)), policy
         finally:
-            self.model.policy.gain = saved
+            policy.gain, policy.outer_loop = saved
 
     def save(self, directory: str | Path) -> None:
         """Writes ``rmbil.zip`` (``RMBIL.save`` or ``RMBILEnsemble.save``: hyperparameters, spaces and all weights,
@@ -165,6 +186,7 @@ class MBILLearner(RMBILLearner):
         preset="default",
         overrides={},
         eval_gains=None,
+        eval_outer_loops=["error"],
         device="cpu",
         n_members=1,
         equalize_epochs=True,

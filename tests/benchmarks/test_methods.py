@@ -1,4 +1,4 @@
-"""DART's noise loop end to end, and GAIL's budget, checkpoints, best-checkpoint choice and save/load."""
+"""DART's noise loop end to end, GAIL's budget, checkpoints, best-checkpoint choice and save/load, RMBIL's variants."""
 
 from __future__ import annotations
 
@@ -117,3 +117,28 @@ def test_bc_ensemble_acts_with_the_mean_of_its_members_and_round_trips(tmp_path:
     np.testing.assert_array_equal(
         again.policy.predict(obs.numpy(), deterministic=True)[0], learner.policy.predict(obs.numpy(), deterministic=True)[0]
     )
+
+
+def test_rmbil_variants_cover_every_gain_and_outer_loop_and_restore_the_policy(affine_mbil) -> None:
+    import copy
+
+    learner = M.make_learner("rmbil", eval_gains=[0.1, 1.0], eval_outer_loops=["error", "trajectory"])
+    learner.model = copy.deepcopy(affine_mbil)
+    seen = [(name, round(policy.gain, 6), policy.outer_loop) for name, policy in learner.variants("demos")]
+    assert seen == [
+        ("rmbil[K=0.1]", 0.1, "error"),
+        ("rmbil[K=1]", 1.0, "error"),
+        ("rmbil[K=0.1,trajectory]", 0.1, "trajectory"),
+        ("rmbil[K=1,trajectory]", 1.0, "trajectory"),
+    ]
+    assert (learner.model.policy.gain, learner.model.policy.outer_loop) == (affine_mbil.policy.gain, "error")
+    one = M.make_learner("rmbil", eval_gains=[1.0], eval_outer_loops=["trajectory"])
+    one.model = learner.model
+    assert [name for name, _ in one.variants("demos")] == ["rmbil[trajectory]"]
+    # The setting is in the fingerprint only when it differs from the loop of the folders written before it.
+    assert "eval_outer_loops" not in M.make_learner("rmbil").fingerprint()
+    assert learner.fingerprint()["eval_outer_loops"] == ["error", "trajectory"]
+    bad = M.make_learner("rmbil", eval_outer_loops=["feedforward"])
+    bad.model = learner.model
+    with pytest.raises(ValueError, match="Unknown outer loop 'feedforward'"):
+        list(bad.variants("demos"))

@@ -1,0 +1,188 @@
+"""The gain study on a run's stored RMBIL fits (issue #15, target 4): every fit at every ``K_n`` with each outer loop.
+
+Nothing is trained. Each ``rmbil`` fit of ``--run`` with ``--demos`` demonstrations (one per training seed) is loaded
+and evaluated at every gain of ``--gains`` with every outer loop of ``--loops`` (:data:`sb3_rmbil.policies.OUTER_LOOPS`):
+
+* on the flat env, on the cell's own evaluation stream of the demos sweep (``DEMOS_EVAL_SEED``), so that the
+  ``"error"`` loop at the cell's evaluated gain repeats the cell's harness return (printed beside it, a check);
+* with ``--terrains``, on every ``sb3_rmbil`` terrain built on the env, on the robustness experiment's stream
+  (``ROBUST_EVAL_SEED``), as that experiment runs them: 1000 steps with falls ignored, normalized against the flat
+  env's reference with termination ignored, plus the share of episodes without a fall (the terrain's
+  ``is_healthy`` never false) and the distance walked (``x_position``, m).
+
+Writes ``gains_<env>_n<demos>.json`` and ``.md`` into the run folder (``--out`` elsewhere) and refuses to overwrite.
+
+    python -m benchmarks.ablations.gains --run benchmarks/results/hopper_cvae5 --env Hopper-v4 --demos 5
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from benchmarks import methods as M
+from benchmarks.experiments.robustness import terrains_for
+from benchmarks.harness.config import HarnessConfig
+from benchmarks.harness.storage import env_tag
+from benchmarks.seeds import DEMOS_EVAL_SEED, ROBUST_EVAL_SEED, eval_seed
+from sb3_rmbil import demos
+from sb3_rmbil.policies import OUTER_LOOPS
+
+_DEFAULTS = HarnessConfig.__dataclass_fields__
+
+
+def _fits(run: Path, env_id: str, n_demos: int) -> dict[int, Path]:
+    """Training seed -> folder of the run's finished ``rmbil`` fit with ``n_demos`` demonstrations."""
+    root = run / "fits" / env_tag(env_id) / "rmbil"
+    found = {int(d.name.split("_s")[1]): d for d in root.glob(f"n{n_demos}_s*") if (d / "rmbil.zip").exists()}
+    if not found:
+        raise SystemExit(f"{root} holds no finished fit with {n_demos} demonstrations (n{n_demos}_s<seed>/rmbil.zip).")
+    return dict(sorted(found.items()))
+
+
+def _harness_return(run: Path, env_id: str, n_demos: int, seed: int) -> dict[str, float]:
+    """The cell's harness returns per variant (normalized means), or {} when the cell is not there."""
+    path = run / "demos" / "cells" / env_tag(env_id) / "rmbil" / f"n{n_demos}_s{seed}.json"
+    if not path.exists():
+        return {}
+    variants = json.loads(path.read_text())["variants"]
+    return {k: float(np.mean(demos.normalize_return(env_id, np.asarray(v["returns"])))) for k, v in variants.items()}
+
+
+def _rate(policy: Any, env_id: str, flat_env: str, episodes: int, seed: int, steps: int | None) -> dict[str, float]:
+    """Normalized mean return and mean length; on a terrain (``steps`` given: falls ignored, ``steps`` long) also
+    the share of episodes without a fall (``is_healthy`` never false) and the mean distance walked (m)."""
+    kwargs = dict(ignore_termination=True, max_episode_steps=steps) if steps else {}
+    start: dict[int, float] = {}
+    fallen: dict[int, bool] = {}
+    no_fall: list[bool] = []
+    distance: list[float] = []
+
+    def on_step(local: dict[str, Any], _: dict[str, Any]) -> None:
+        info, i = local["info"], local["i"]
+        start.setdefault(i, float(info.get("x_position", np.nan)))
+        fallen[i] = fallen.get(i, False) or not info.get("is_healthy", True)
+        if local["done"] and "episode" in info:  # counted by evaluate_policy
+            no_fall.append(not fallen.pop(i))
+            distance.append(float(info.get("x_position", np.nan)) - start.pop(i))
+
+    out = M.evaluate_episodes(policy, env_id, episodes, seed, callback=on_step, **kwargs)
+    returns = np.asarray(out["returns"])
+    termination = "ignored" if steps else "honoured"
+    row = dict(normalized=float(np.mean(demos.normalize_return(flat_env, returns, termination))))
+    row["mean_length"] = float(np.mean(out["lengths"]))
+    if steps:
+        row.update(no_fall=float(np.mean(no_fall)), distance=float(np.mean(distance)))
+    return row
+
+
+def study(
+    run: Path,
+    env_id: str,
+    n_demos: int,
+    gains: list[float],
+    loops: list[str],
+    episodes: int,
+    terrains: bool,
+    steps: int,
+) -> dict[str, Any]:
+    """Every fit at every gain and loop, on the flat env (and the terrains): ``{"rows": [...]}``, one row per fit,
+    gain, loop and env."""
+    settings = json.loads((run / "methods" / "rmbil.json").read_text())
+    settings.pop("config", None)
+    envs = terrains_for(env_id) if terrains else [env_id]
+    rows = []
+    for seed, folder in _fits(run, env_id, n_demos).items():
+        learner = M.METHODS["rmbil"].load(folder, env_id, settings)
+        policy = learner.model.policy
+        harness = _harness_return(run, env_id, n_demos, seed)
+        for env in envs:
+            on_terrain = env != env_id
+            stream = eval_seed(ROBUST_EVAL_SEED if on_terrain else DEMOS_EVAL_SEED, seed)
+            for loop in loops:
+                for gain in gains:
+                    policy.outer_loop, policy.gain = loop, gain
+                    row = dict(seed=seed, env=env, loop=loop, gain=gain)
+                    row.update(_rate(policy, env, env_id, episodes, stream, steps if on_terrain else None))
+                    rows.append(row)
+                    print(json.dumps(row), flush=True)
+        rows.append(dict(seed=seed, env=env_id, harness=harness))
+    return dict(run=str(run), env=env_id, demos=n_demos, episodes=episodes, gains=gains, loops=loops, rows=rows)
+
+
+def to_markdown(result: dict[str, Any]) -> str:
+    """One table per env: rows are loops x gains, columns the seeds and their mean."""
+    rated = [r for r in result["rows"] if "loop" in r]
+    seeds = sorted({r["seed"] for r in rated})
+    lines = [
+        f"# Gain study, {result['env']}, {result['demos']} demonstrations ({result['episodes']} episodes per cell)",
+        "",
+        "Normalized return per training seed; `harness` is the cell's own evaluation, which the `error` loop at the",
+        "evaluated gain repeats (same stream and fit).",
+        "",
+    ]
+    harness = {r["seed"]: r["harness"] for r in result["rows"] if "harness" in r}
+    for env in dict.fromkeys(r["env"] for r in rated):
+        terrain = env != result["env"]
+        lines += [f"## {env}", ""]
+        if terrain:
+            lines += ["Per seed: normalized return (share of episodes without a fall, mean distance walked).", ""]
+        lines += ["| loop | K_n | " + " | ".join(f"s{s}" for s in seeds) + " | mean |"]
+        lines.append("|---|---|" + "---|" * (len(seeds) + 1))
+        for loop in result["loops"]:
+            for gain in result["gains"]:
+                cells = {r["seed"]: r for r in rated if r["env"] == env and r["loop"] == loop and r["gain"] == gain}
+                values = [cells[s]["normalized"] for s in seeds]
+                text = [
+                    f"{cells[s]['normalized']:.3f}"
+                    + (f" ({cells[s]['no_fall']:.2f} no fall, {cells[s]['distance']:.1f} m)" if terrain else "")
+                    for s in seeds
+                ]
+                lines.append(f"| {loop} | {gain:g} | " + " | ".join(text) + f" | **{np.mean(values):.3f}** |")
+        if not terrain:
+            cells = [", ".join(f"{k} {v:.3f}" for k, v in harness.get(s, {}).items()) or "-" for s in seeds]
+            lines.append("| harness | | " + " | ".join(cells) + " | |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.ablations.gains", description=__doc__.split("\n\n")[0])
+    p.add_argument("--run", type=Path, required=True, help="a harness run folder with rmbil fits")
+    p.add_argument("--env", default="Hopper-v4")
+    p.add_argument("--demos", type=int, required=True)
+    p.add_argument("--gains", default="0.1,1,10", help="comma-separated K_n values")
+    p.add_argument("--loops", default="error,trajectory", help=f"comma-separated outer loops, of {sorted(OUTER_LOOPS)}")
+    p.add_argument("--episodes", type=int, default=_DEFAULTS["eval_episodes"].default)
+    p.add_argument("--terrains", action="store_true", help="also every sb3_rmbil terrain built on the env")
+    p.add_argument("--steps", type=int, default=_DEFAULTS["robust_steps"].default, help="episode length on terrains")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default: the run folder)")
+    args = p.parse_args(argv)
+    try:
+        gains = [float(g) for g in args.gains.split(",")]
+        loops = OUTER_LOOPS.check_all(args.loops.split(","))
+    except ValueError as err:
+        p.error(str(err))
+    if any(not np.isfinite(g) or g <= 0 for g in gains):
+        p.error(f"--gains must be positive numbers, got {args.gains}")
+    torch.set_num_threads(1)
+    out = args.out or args.run
+    stem = out / f"gains_{env_tag(args.env)}_n{args.demos}{'_terrains' if args.terrains else ''}"
+    for suffix in (".json", ".md"):
+        if stem.with_suffix(suffix).exists():
+            raise SystemExit(f"{stem.with_suffix(suffix)} exists; remove it or pass another --out.")
+    result = study(args.run, args.env, args.demos, gains, loops, args.episodes, args.terrains, args.steps)
+    table = to_markdown(result)
+    out.mkdir(parents=True, exist_ok=True)
+    stem.with_suffix(".json").write_text(json.dumps(result, indent=1))
+    stem.with_suffix(".md").write_text(table)
+    print(table)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,117 @@
+"""The inference policy's outer loops (``sb3_rmbil.policies``): Eq. (5) and the feed-forward ``"trajectory"`` loop."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+import torch
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from sb3_rmbil import RMBIL
+from sb3_rmbil.policies import OUTER_LOOPS, RMBILPolicy
+from tests import input_affine
+
+
+@pytest.fixture
+def policy(affine_mbil) -> RMBILPolicy:
+    """A copy of the toy fit's policy, free to change."""
+    return copy.deepcopy(affine_mbil.policy)
+
+
+@pytest.fixture
+def obs(affine_demos) -> np.ndarray:
+    return np.stack([t.obs[3] for t in affine_demos[:4]]).astype(np.float32)
+
+
+def test_outer_loops_are_registered_and_checked(policy) -> None:
+    assert sorted(OUTER_LOOPS) == ["error", "trajectory"]
+    assert policy.outer_loop == "error" and not policy.carries_state
+    with pytest.raises(ValueError, match="Unknown outer loop 'feedforward'; valid names are"):
+        policy.outer_loop = "feedforward"
+    policy.outer_loop = "trajectory"
+    assert policy.carries_state
+
+
+def test_trajectory_loop_on_the_data_asks_for_the_proposed_step_whatever_the_gain(policy, obs) -> None:
+    train_gain = policy.controller.train_gain
+    policy.gain = train_gain
+    error_actions, error_state = policy.predict(obs, deterministic=True)
+    assert error_state is None
+    policy.outer_loop = "trajectory"
+    for gain in (0.1, 1.0, 10.0):
+        policy.gain = gain
+        first, state = policy.predict(obs, deterministic=True)  # no state: the reference starts on the state
+        on_data, _ = policy.predict(obs, state=(obs.copy(),), deterministic=True)  # last reference == the state
+        np.testing.assert_allclose(first, error_actions, atol=1e-6)
+        np.testing.assert_allclose(on_data, error_actions, atol=1e-5)
+        np.testing.assert_allclose(state[0], policy.reference(torch.as_tensor(obs)).detach().numpy(), atol=1e-6)
+
+
+def test_trajectory_loop_decays_the_error_to_the_last_reference_at_the_gain(policy, obs) -> None:
+    policy.outer_loop = "trajectory"
+    last = obs + 0.3  # a reference the states have fallen behind
+    with torch.no_grad():
+        x = policy.obs_normalizer(torch.as_tensor(obs))
+        r = policy.obs_normalizer(torch.as_tensor(last))
+        proposed = policy.generator.reference(x, True)
+    for gain in (0.5, 2.0):
+        policy.gain = gain
+        with torch.no_grad():
+            expected = policy.controller.track(x, proposed + np.exp(-gain) * (x - r), policy.controller.train_gain)
+        actions, _ = policy.predict(obs, state=(last,), deterministic=True)
+        low, high = policy.action_space.low, policy.action_space.high
+        np.testing.assert_allclose(actions, np.clip(policy.act_normalizer.inverse(expected).numpy(), low, high), atol=1e-5)
+    policy.gain = 1.0
+    far, _ = policy.predict(obs, state=(last,), deterministic=True)
+    fresh, _ = policy.predict(obs, deterministic=True)
+    assert np.abs(far - fresh).max() > 1e-3  # the carried reference changes the action
+
+
+def test_episode_start_resets_the_reference_of_its_rows(policy, obs) -> None:
+    policy.outer_loop, policy.gain = "trajectory", 1.0
+    last = obs + 0.3
+    fresh, _ = policy.predict(obs, deterministic=True)
+    carried, _ = policy.predict(obs, state=(last,), deterministic=True)
+    starts = np.array([True, False, True, False])
+    mixed, _ = policy.predict(obs, state=(last,), episode_start=starts, deterministic=True)
+    np.testing.assert_allclose(mixed[starts], fresh[starts], atol=1e-6)
+    np.testing.assert_allclose(mixed[~starts], carried[~starts], atol=1e-6)
+
+
+def test_a_state_of_other_envs_is_refused(policy, obs) -> None:
+    policy.outer_loop = "trajectory"
+    with pytest.raises(ValueError, match="pass back the state that predict returned"):
+        policy.predict(obs, state=(obs[:2],), deterministic=True)
+
+
+def test_evaluate_policy_carries_the_state(policy) -> None:
+    """SB3's ``evaluate_policy`` passes the state back: the trajectory loop at a very large gain acts as the
+    ``"error"`` loop at the training gain, and at a small one it does not."""
+
+    def returns() -> list[float]:
+        venv = DummyVecEnv([input_affine.InputAffineEnv] * 2)
+        venv.seed(5)
+        rewards, _ = evaluate_policy(
+            policy, venv, n_eval_episodes=4, deterministic=True, return_episode_rewards=True, warn=False
+        )
+        return rewards
+
+    policy.gain = policy.controller.train_gain
+    error = returns()
+    policy.outer_loop, policy.gain = "trajectory", 30.0
+    np.testing.assert_allclose(returns(), error, rtol=1e-4)
+    policy.gain = 0.05
+    assert not np.allclose(returns(), error, rtol=1e-3)
+
+
+def test_outer_loop_survives_save_and_load_and_old_files_read_as_error(tmp_path, affine_mbil) -> None:
+    model = copy.deepcopy(affine_mbil)
+    model.policy.outer_loop, model.policy.gain = "trajectory", 2.0
+    loaded = RMBIL.load(model.save(tmp_path / "traj"))
+    assert loaded.policy.outer_loop == "trajectory" and loaded.policy.gain == 2.0
+    meta, state = model.archive_parts()
+    del meta["outer_loop"]  # a file written before the outer loop existed
+    assert RMBIL.from_archive_parts(meta, state, "cpu").policy.outer_loop == "error"
