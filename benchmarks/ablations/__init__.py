@@ -3,3 +3,24 @@
 They evaluate with the harness's :func:`benchmarks.methods.evaluate_returns` on the harness's seed streams
 (:mod:`benchmarks.seeds`), so no ablation episode starts where a demonstration or a reference return did.
 """
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+
+def refuse_existing(stem: Path) -> None:
+    """Exits with a message if ``stem.json`` or ``stem.md`` exists: an ablation never overwrites its outputs."""
+    for suffix in (".json", ".md"):
+        if stem.with_suffix(suffix).exists():
+            raise SystemExit(f"{stem.with_suffix(suffix)} exists; remove it or pass another --out.")
+
+
+def write_result(stem: Path, result: dict[str, Any], table: str) -> None:
+    """Writes ``stem.json`` (the result) and ``stem.md`` (its table), creating the folder, and prints the table."""
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    stem.with_suffix(".json").write_text(json.dumps(result, indent=1))
+    stem.with_suffix(".md").write_text(table)
+    print(table)

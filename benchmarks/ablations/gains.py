@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from benchmarks import methods as M
+from benchmarks.ablations import refuse_existing, write_result
 from benchmarks.experiments.robustness import terrains_for
 from benchmarks.harness.config import HarnessConfig
 from benchmarks.harness.storage import env_tag
@@ -173,15 +174,10 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(1)
     out = args.out or args.run
     stem = out / f"gains_{env_tag(args.env)}_n{args.demos}{'_terrains' if args.terrains else ''}"
-    for suffix in (".json", ".md"):
-        if stem.with_suffix(suffix).exists():
-            raise SystemExit(f"{stem.with_suffix(suffix)} exists; remove it or pass another --out.")
+    refuse_existing(stem)
     result = study(args.run, args.env, args.demos, gains, loops, args.episodes, args.terrains, args.steps)
     table = to_markdown(result)
-    out.mkdir(parents=True, exist_ok=True)
-    stem.with_suffix(".json").write_text(json.dumps(result, indent=1))
-    stem.with_suffix(".md").write_text(table)
-    print(table)
+    write_result(stem, result, table)
 
 
 if __name__ == "__main__":

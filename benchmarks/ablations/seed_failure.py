@@ -42,6 +42,7 @@ import numpy as np
 import torch
 from stable_baselines3.common.policies import BasePolicy
 
+from benchmarks.ablations import refuse_existing, write_result
 from benchmarks.harness.storage import env_tag
 from benchmarks.methods.evaluation import evaluate_returns
 from benchmarks.methods.policies import flat_part
@@ -327,9 +328,7 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit("pass at most one of --members, --singles and --generators.")
     kind = next((k for k, on in modes.items() if on), "seed_failure")
     stem = out / f"{kind}_{env_tag(args.env)}_n{args.demos}"
-    for suffix in (".json", ".md"):
-        if stem.with_suffix(suffix).exists():
-            raise SystemExit(f"{stem.with_suffix(suffix)} exists; remove it or pass another --out.")
+    refuse_existing(stem)
     if args.members:
         result = ensemble_members(args.run, args.env, args.demos, args.episodes)
         table = members_to_markdown(result)
@@ -342,10 +341,7 @@ def main(argv: list[str] | None = None) -> None:
     else:
         result = analyse(args.run, args.env, args.demos, args.episodes)
         table = to_markdown(result)
-    out.mkdir(parents=True, exist_ok=True)
-    stem.with_suffix(".json").write_text(json.dumps(result, indent=1))
-    stem.with_suffix(".md").write_text(table)
-    print(table)
+    write_result(stem, result, table)
 
 
 if __name__ == "__main__":
