@@ -115,3 +115,25 @@ def test_outer_loop_survives_save_and_load_and_old_files_read_as_error(tmp_path,
     meta, state = model.archive_parts()
     del meta["outer_loop"]  # a file written before the outer loop existed
     assert RMBIL.from_archive_parts(meta, state, "cpu").policy.outer_loop == "error"
+
+
+def test_imitation_rollout_carries_the_state(policy) -> None:
+    """``imitation``'s ``rollout`` passes the state back too: at a very large gain the trajectory loop's episodes are
+    the ``"error"`` loop's, and at a small one they are not."""
+    from imitation.data import rollout
+    from imitation.data.wrappers import RolloutInfoWrapper
+
+    def actions() -> np.ndarray:
+        venv = DummyVecEnv([lambda: RolloutInfoWrapper(input_affine.InputAffineEnv())] * 2)
+        venv.seed(3)
+        trajs = rollout.rollout(
+            policy, venv, rollout.make_min_episodes(2), rng=np.random.default_rng(0), deterministic_policy=True
+        )
+        return np.concatenate([t.acts for t in trajs[:2]])
+
+    policy.gain = policy.controller.train_gain
+    error = actions()
+    policy.outer_loop, policy.gain = "trajectory", 30.0
+    np.testing.assert_allclose(actions(), error, atol=1e-4)
+    policy.gain = 0.05
+    assert not np.allclose(actions(), error, atol=1e-3)
