@@ -1,9 +1,9 @@
 """The RMBIL model file: what :meth:`RMBIL.save` writes and :meth:`RMBIL.load` reads (a mixin of the trainer).
 
 A model file is a pickle-free archive (:mod:`sb3_rmbil.save_util`) holding the hyperparameters, the spaces, the sample
-period, the inference gain and outer loop as JSON, and the normalizers and the three networks as tensors. ``archive_parts`` and
-``from_archive_parts`` give the same two halves to containers that store several models in one file
-(:class:`sb3_rmbil.ensemble.RMBILEnsemble`). Files of older versions are converted on load.
+period, the inference gain and outer loop as JSON, and the normalizers and the three networks as tensors.
+``archive_parts`` and ``from_archive_parts`` give the same two halves to containers that store several models in one
+file (:class:`sb3_rmbil.ensemble.RMBILEnsemble`). Files of older versions are converted on load.
 """
 
 from __future__ import annotations

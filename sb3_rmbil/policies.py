@@ -18,6 +18,7 @@ How ``K_n`` enters is the policy's outer loop (:data:`OUTER_LOOPS`):
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -94,6 +95,7 @@ class FiniteObservationPolicy(BasePolicy):
             raise ValueError("The observation holds NaN or inf; RMBIL's policy would return NaN actions.")
         if not self.carries_state:
             return super().predict(observation, state, episode_start, deterministic)
+        self._check_state_is_passed(state, episode_start)
         # SB3's BasePolicy.predict, with the state going through _step.
         self.set_training_mode(False)
         obs_tensor, vectorized_env = self.obs_to_tensor(observation)
@@ -110,6 +112,22 @@ class FiniteObservationPolicy(BasePolicy):
         if not vectorized_env:
             actions = actions.squeeze(axis=0)
         return actions, tuple(s.cpu().numpy() for s in next_state)
+
+    def _check_state_is_passed(self, state: tuple[np.ndarray, ...] | None, episode_start: np.ndarray | None) -> None:
+        """Warns once when a stateful policy gets no state twice in a row outside an episode's start: each such step
+        acts as at a start (for RMBIL's trajectory loop, the ``"error"`` loop at its training gain whatever ``K_n``)."""
+        if state is not None or (episode_start is not None and bool(np.all(episode_start))):
+            self._stateless_calls = 0
+            return
+        self._stateless_calls = getattr(self, "_stateless_calls", 0) + 1
+        if self._stateless_calls == 2:
+            warnings.warn(
+                "This policy carries a state between steps and got none twice in a row, so each step acts as at an "
+                "episode's start. Pass back the state that predict returns: "
+                "action, state = policy.predict(obs, state=state, episode_start=done).",
+                UserWarning,
+                stacklevel=3,
+            )
 
 
 class RMBILPolicy(FiniteObservationPolicy):

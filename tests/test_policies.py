@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import warnings
 
 import numpy as np
 import pytest
@@ -137,3 +138,19 @@ def test_imitation_rollout_carries_the_state(policy) -> None:
     np.testing.assert_allclose(actions(), error, atol=1e-4)
     policy.gain = 0.05
     assert not np.allclose(actions(), error, atol=1e-3)
+
+
+def test_a_stateful_policy_called_without_its_state_warns_once(policy, obs) -> None:
+    policy.outer_loop, policy.gain = "trajectory", 1.0
+    _, state = policy.predict(obs, deterministic=True)  # a first step: no state yet, no warning
+    policy.predict(obs, state=state, deterministic=True)
+    policy.predict(obs, episode_start=np.ones(len(obs), bool), deterministic=True)  # every row starts: fine
+    policy.predict(obs, deterministic=True)
+    with pytest.warns(UserWarning, match="got none twice in a row"):
+        policy.predict(obs, deterministic=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        policy.predict(obs, deterministic=True)  # warned once only
+        policy.outer_loop = "error"
+        policy.predict(obs, deterministic=True)
+        policy.predict(obs, deterministic=True)  # the stateless loop never warns
