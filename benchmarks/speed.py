@@ -41,7 +41,7 @@ from imitation.algorithms import bc
 from imitation.data import types
 from torch import nn
 
-from benchmarks.methods.evaluation import median_seconds, predict_latency_us
+from benchmarks.methods.evaluation import median_seconds
 from sb3_rmbil import RMBIL
 
 OBS_DIM, ACT_DIM = 11, 3
@@ -188,7 +188,8 @@ def time_phases(preset: str, repeats: int) -> dict[str, dict[str, float]]:
 
 
 def predict_latency(repeats: int = 2000) -> dict[str, float]:
-    """Median ``predict`` time on one observation: RMBIL's policy against BC's with the same hidden layers."""
+    """Median ``predict`` time on one observation: RMBIL's policy against BC's with the same hidden layers, called in
+    turn; ``ratio`` is the median of the paired ratios."""
     obs_space = gym.spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32)
     act_space = gym.spaces.Box(-1, 1, (ACT_DIM,), np.float32)
     rmbil = RMBIL(_synthetic_demos(2, 50), observation_space=obs_space, action_space=act_space, preset="default")
@@ -197,11 +198,17 @@ def predict_latency(repeats: int = 2000) -> dict[str, float]:
     bc_policy = ActorCriticPolicy(obs_space, act_space, lambda _: 1e-3, net_arch=[320] * 4, activation_fn=nn.ELU)
     bc_trainer = bc.BC(observation_space=obs_space, action_space=act_space, rng=np.random.default_rng(0), policy=bc_policy)
     obs = np.zeros(OBS_DIM, dtype=np.float32)
-    out = {}
-    for name, policy in (("rmbil", rmbil.policy), ("bc", bc_trainer.policy)):
-        policy.set_training_mode(False)
-        out[f"{name}_predict_us"] = predict_latency_us(policy, obs, repeats, warmup=1)
-    out["ratio"] = out["rmbil_predict_us"] / out["bc_predict_us"]
+    policies = {"rmbil": rmbil.policy, "bc": bc_trainer.policy}
+    # One call of each in turn, so that a slow spell of this shared machine slows both alike.
+    times: dict[str, list[float]] = {name: [] for name in policies}
+    for i in range(repeats + 20):
+        for name, policy in policies.items():
+            start = time.perf_counter()
+            policy.predict(obs, deterministic=True)
+            if i >= 20:
+                times[name].append(time.perf_counter() - start)
+    out = {f"{name}_predict_us": float(np.median(t)) * 1e6 for name, t in times.items()}
+    out["ratio"] = float(np.median(np.array(times["rmbil"]) / np.array(times["bc"])))
     return out
 
 

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import torch
 import torchdiffeq
 from torch import nn
+from torchdiffeq._impl.odeint import SOLVERS as _TORCHDIFFEQ_SOLVERS  # the method classes (torchdiffeq==0.2.5 pinned)
 
 from sb3_rmbil.networks import mlp
 from sb3_rmbil.registry import Registry
@@ -31,9 +32,12 @@ class SolverSpec:
 
     Attributes:
         adaptive: Whether the method chooses its own step (then ``rtol``/``atol`` apply, ``substeps`` does not).
+        one_step: Whether a step reads nothing but its own start (no history, as the Adams methods keep): such a
+            method's step function is called directly (:meth:`ActuatedNeuralODE.step`), without ``odeint``.
     """
 
     adaptive: bool
+    one_step: bool = False
 
 
 #: Registry of ODE solvers by torchdiffeq method name. torchdiffeq 0.2.5 has no ``"adams"`` (the paper's adaptive
@@ -41,10 +45,10 @@ class SolverSpec:
 SOLVERS: Registry[SolverSpec] = Registry(
     "ODE solver",
     {
-        "euler": SolverSpec(adaptive=False),
-        "midpoint": SolverSpec(adaptive=False),
-        "heun3": SolverSpec(adaptive=False),
-        "rk4": SolverSpec(adaptive=False),
+        "euler": SolverSpec(adaptive=False, one_step=True),
+        "midpoint": SolverSpec(adaptive=False, one_step=True),
+        "heun3": SolverSpec(adaptive=False, one_step=True),
+        "rk4": SolverSpec(adaptive=False, one_step=True),
         "explicit_adams": SolverSpec(adaptive=False),
         "implicit_adams": SolverSpec(adaptive=False),
         "dopri5": SolverSpec(adaptive=True),
@@ -128,8 +132,8 @@ class _ZOHField(nn.Module):
         self.u: torch.Tensor | None = None
         self.scale: torch.Tensor | None = None
 
-    def forward(self, t: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-        del t  # the input is constant over the interval: the field is autonomous there
+    def forward(self, t: torch.Tensor, y: torch.Tensor, perturb: object = None) -> torch.Tensor:
+        del t, perturb  # the input is constant over the interval: the field is autonomous there
         return self.scale * self.field(y, self.u)
 
 
@@ -217,6 +221,11 @@ class ActuatedNeuralODE(nn.Module):
             self.field = _StaticContext(self.field, state_dim, static_dims)
         self._zoh = _ZOHField(self.field)
         self._zoh_aug = _ZOHAugmentedField(self.field, state_dim)
+        # The step function of torchdiffeq's own solver, called substep by substep: odeint around one interval (its
+        # input checks, time grid and solution buffer) cost a fifth of a training step at the default's sizes.
+        self._one_step = None
+        if self.solver_spec.one_step:
+            self._one_step = _TORCHDIFFEQ_SOLVERS[solver](func=None, y0=torch.zeros(()), rtol=rtol, atol=atol)._step_func
 
     def derivative(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """The time derivative of the normalized state, per unit of the caller's time."""
@@ -245,7 +254,13 @@ class ActuatedNeuralODE(nn.Module):
             return y[-1, ..., : self.state_dim]
         self._zoh.u = u
         try:
-            return torchdiffeq.odeint(self._zoh, x, t, **kwargs)[-1]
+            if self._one_step is None:
+                return torchdiffeq.odeint(self._zoh, x, t, **kwargs)[-1]
+            # What torchdiffeq's FixedGridODESolver.integrate does on the grid t, without odeint's overhead.
+            for t0, t1 in zip(t[:-1], t[1:], strict=True):
+                dx, _ = self._one_step(self._zoh, t0, t1 - t0, t1, x)
+                x = x + dx
+            return x
         finally:
             self._zoh.u = None
 

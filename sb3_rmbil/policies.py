@@ -82,6 +82,16 @@ class FiniteObservationPolicy(BasePolicy):
         rows that start one). Implemented by the policies that :attr:`carry state <carries_state>`."""
         raise NotImplementedError
 
+    def set_training_mode(self, mode: bool) -> None:
+        """Sets the train/eval flag of every submodule whose flag differs (SB3's ``predict`` calls this every step).
+
+        ``nn.Module.train`` re-sets the flag of every submodule through ``nn.Module.__setattr__``; with the generator
+        and the controller that was a third of a ``predict`` on one observation.
+        """
+        for module in self.modules():
+            if module.training != mode:
+                module.training = mode
+
     def predict(
         self,
         observation: np.ndarray | dict[str, np.ndarray],

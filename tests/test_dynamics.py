@@ -46,6 +46,24 @@ def test_zoh_field_sees_exactly_u_i_inside_interval_i(solver: str, substeps: int
         assert len(seen) == 4 * substeps * stages
 
 
+@pytest.mark.parametrize("solver", [name for name in SOLVERS if get_solver(name).one_step])
+@pytest.mark.parametrize("substeps", [1, 3])
+def test_one_step_solvers_give_exactly_what_odeint_gives(solver: str, substeps: int) -> None:
+    # step() calls the method's torchdiffeq step function directly; odeint on the same grid must agree to the bit,
+    # values and gradients.
+    torch.manual_seed(0)
+    model = ActuatedNeuralODE(5, 2, hidden=(16, 16), solver=solver, substeps=substeps, time_scale=0.008)
+    assert model._one_step is not None
+    model.output_scale.uniform_(0.5, 2.0)
+    x, u = torch.randn(7, 5, requires_grad=True), torch.randn(7, 2)
+    fast = model.step(x, u, 0.008)
+    (fast_grad,) = torch.autograd.grad(fast.square().sum(), x)
+    model._one_step = None  # the odeint path
+    slow = model.step(x, u, 0.008)
+    (slow_grad,) = torch.autograd.grad(slow.square().sum(), x)
+    assert torch.equal(fast, slow) and torch.equal(fast_grad, slow_grad)
+
+
 @pytest.mark.parametrize("solver", ["rk4", "dopri5"])
 def test_zoh_rollout_matches_exact_solution(solver: str) -> None:
     # dx/dt = -x + u with u held: x_{k+1} = e^{-dt} x_k + (1 - e^{-dt}) u_k exactly.

@@ -154,3 +154,13 @@ def test_a_stateful_policy_called_without_its_state_warns_once(policy, obs) -> N
         policy.outer_loop = "error"
         policy.predict(obs, deterministic=True)
         policy.predict(obs, deterministic=True)  # the stateless loop never warns
+
+
+def test_set_training_mode_reaches_every_submodule(policy, obs) -> None:
+    policy.set_training_mode(True)
+    assert all(m.training for m in policy.modules())
+    policy.predict(obs, deterministic=True)  # SB3's predict puts the policy in eval mode
+    assert not any(m.training for m in policy.modules())
+    policy.controller.net[0].train()  # one layer flipped on its own is still found
+    policy.set_training_mode(False)
+    assert not any(m.training for m in policy.modules())
