@@ -88,6 +88,17 @@ def test_a_state_of_other_envs_is_refused(policy, obs) -> None:
         policy.predict(obs, state=(obs[:2],), deterministic=True)
 
 
+def _large_gain_is_the_error_loop_and_a_small_one_is_not(policy, run, rtol: float = 0.0, atol: float = 0.0) -> None:
+    """``run()`` (episodes through a rollout API) with the trajectory loop at ``K_n`` = 30 equals the ``"error"`` loop
+    at the training gain, and at 0.05 differs by ten times the tolerance: the API passed the state back."""
+    policy.gain = policy.controller.train_gain
+    error = run()
+    policy.outer_loop, policy.gain = "trajectory", 30.0
+    np.testing.assert_allclose(run(), error, rtol=rtol, atol=atol)
+    policy.gain = 0.05
+    assert not np.allclose(run(), error, rtol=10 * rtol, atol=10 * atol)
+
+
 def test_evaluate_policy_carries_the_state(policy) -> None:
     """SB3's ``evaluate_policy`` passes the state back: the trajectory loop at a very large gain acts as the
     ``"error"`` loop at the training gain, and at a small one it does not."""
@@ -100,12 +111,7 @@ def test_evaluate_policy_carries_the_state(policy) -> None:
         )
         return rewards
 
-    policy.gain = policy.controller.train_gain
-    error = returns()
-    policy.outer_loop, policy.gain = "trajectory", 30.0
-    np.testing.assert_allclose(returns(), error, rtol=1e-4)
-    policy.gain = 0.05
-    assert not np.allclose(returns(), error, rtol=1e-3)
+    _large_gain_is_the_error_loop_and_a_small_one_is_not(policy, returns, rtol=1e-4)
 
 
 def test_outer_loop_survives_save_and_load_and_old_files_read_as_error(tmp_path, affine_mbil) -> None:
@@ -132,12 +138,7 @@ def test_imitation_rollout_carries_the_state(policy) -> None:
         )
         return np.concatenate([t.acts for t in trajs[:2]])
 
-    policy.gain = policy.controller.train_gain
-    error = actions()
-    policy.outer_loop, policy.gain = "trajectory", 30.0
-    np.testing.assert_allclose(actions(), error, atol=1e-4)
-    policy.gain = 0.05
-    assert not np.allclose(actions(), error, atol=1e-3)
+    _large_gain_is_the_error_loop_and_a_small_one_is_not(policy, actions, atol=1e-4)
 
 
 def test_a_stateful_policy_called_without_its_state_warns_once(policy, obs) -> None:
