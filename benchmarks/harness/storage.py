@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import os
 import warnings
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -101,13 +101,18 @@ def open_run(config: HarnessConfig, methods: Iterable[str]) -> None:
         if companion is not None and companion not in methods:
             methods.append(companion)
     for method in methods:
-        _check_or_write(run / "methods" / f"{method}.json", config.learner(method).fingerprint(), f"method {method!r}")
+        learner = config.learner(method)
+        _check_or_write(run / "methods" / f"{method}.json", learner.fingerprint(), f"method {method!r}", learner.comparable)
 
 
-def _check_or_write(path: Path, wanted: dict[str, Any], what: str) -> None:
+def _check_or_write(
+    path: Path, wanted: dict[str, Any], what: str, comparable: Callable[[dict[str, Any]], dict[str, Any]] | None = None
+) -> None:
+    """Writes ``wanted`` to ``path``, or checks that the record there (through ``comparable``) equals it."""
     wanted = json.loads(json.dumps(wanted, default=_json_default))
     if path.exists():
         stored = read_json(path)
+        stored = stored if comparable is None else json.loads(json.dumps(comparable(stored), default=_json_default))
         if stored != wanted:
             diff = sorted(k for k in set(stored) | set(wanted) if stored.get(k) != wanted.get(k))
             raise RunSettingsError(

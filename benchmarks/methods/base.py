@@ -137,6 +137,11 @@ class Learner(abc.ABC):
         """What a run folder records of this method and a resumed run must match: its settings (JSON-able)."""
         return self.settings
 
+    def comparable(self, record: dict[str, Any]) -> dict[str, Any]:
+        """A stored fingerprint as :meth:`fingerprint` would write it today (the default: as it is), so that a run
+        folder written by older code is compared on what its settings mean, not on how they were written."""
+        return record
+
     def companion(self) -> str | None:
         """Name of a method whose fit on the same cell (env, demonstrations, seed) this fit starts from.
 

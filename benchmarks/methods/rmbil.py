@@ -18,12 +18,14 @@ from sb3_rmbil.dataset import action_excitation
 from sb3_rmbil.policies import OUTER_LOOPS
 from sb3_rmbil.presets import make_config
 
-#: Settings (``n_members``) and configuration fields (``time_unit``, ``generator_members``) added after run folders
-#: existed, with the value that means what the folders written before them hold.
+#: Settings (``n_members``, ``eval_outer_loops``) and configuration fields (``time_unit``, ``generator_members``,
+#: ``generator_weight_decay``) added after run folders existed, with the value that means what the folders written
+#: before them hold.
 _LEGACY: dict[str, Any] = {
     "n_members": 1,
     "time_unit": "period",
     "generator_members": 1,
+    "generator_weight_decay": 0.0,
     "eval_outer_loops": ["error"],
 }
 
@@ -65,9 +67,19 @@ class RMBILLearner(Learner):
         content changed under the same name. Settings and fields added since run folders were first written are
         left out at the value that means what those folders hold (:data:`_LEGACY`), so the folders still resume."""
         config = make_config(self.settings["preset"], **self._overrides()).to_dict()
-        config = {k: v for k, v in config.items() if _LEGACY.get(k, object()) != v}
-        settings = {k: v for k, v in self.settings.items() if _LEGACY.get(k, object()) != v}
-        return dict(settings, config=config)
+        return self.comparable(dict(self.settings, config=config))
+
+    def comparable(self, record: dict[str, Any]) -> dict[str, Any]:
+        """``record`` without the settings and configuration fields that hold their :data:`_LEGACY` value: a folder
+        written before a field existed and one written with it at that value compare equal."""
+
+        def strip(entries: dict[str, Any]) -> dict[str, Any]:
+            return {k: v for k, v in entries.items() if _LEGACY.get(k, object()) != v}
+
+        out = strip({k: v for k, v in record.items() if k != "config"})
+        if "config" in record:
+            out["config"] = strip(record["config"])
+        return out
 
     @property
     def _n_members(self) -> int:

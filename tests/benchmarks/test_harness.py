@@ -179,6 +179,25 @@ def test_resume_notices_a_preset_whose_content_changed(tmp_path: Path) -> None:
         storage.open_run(config, ["rmbil"])
 
 
+@pytest.mark.parametrize("field", ["generator_weight_decay", "time_unit"])
+def test_resume_compares_a_field_added_later_on_what_it_means(tmp_path: Path, field: str) -> None:
+    """A folder written before ``field`` existed, and one written with it at its legacy value, both resume; one written
+    with another value does not."""
+    config = _config(tmp_path / "run", method_settings={"rmbil": dict(preset="tiny")})
+    storage.open_run(config, ["rmbil"])
+    stored = tmp_path / "run" / "methods" / "rmbil.json"
+    record = json.loads(stored.read_text())
+    assert field not in record["config"]  # today's fingerprint leaves the legacy value out
+    legacy = M.rmbil._LEGACY[field]
+    for value, resumes in ((legacy, True), ({"generator_weight_decay": 3.0, "time_unit": "sample"}[field], False)):
+        stored.write_text(json.dumps(dict(record, config=dict(record["config"], **{field: value}))))
+        if resumes:
+            storage.open_run(config, ["rmbil"])
+        else:
+            with pytest.raises(hconfig.RunSettingsError, match="config"):
+                storage.open_run(config, ["rmbil"])
+
+
 def test_saved_policy_reloads_identically(tmp_path: Path) -> None:
     config = _config(tmp_path / "run")
     storage.open_run(config, ["bc"])
