@@ -221,8 +221,9 @@ class ActuatedNeuralODE(nn.Module):
             self.field = _StaticContext(self.field, state_dim, static_dims)
         self._zoh = _ZOHField(self.field)
         self._zoh_aug = _ZOHAugmentedField(self.field, state_dim)
-        # The step function of torchdiffeq's own solver, called substep by substep: odeint around one interval (its
-        # input checks, time grid and solution buffer) cost a fifth of a training step at the default's sizes.
+        # The step function of torchdiffeq's own solver, called substep by substep: odeint around every interval (its
+        # input checks, time-grid asserts and solution buffer) cost 1-8 % of a training step at the default's sizes,
+        # and its asserts are a host sync per step on a GPU (benchmarks/results/speed/probes).
         self._one_step = None
         if self.solver_spec.one_step:
             self._one_step = _TORCHDIFFEQ_SOLVERS[solver](func=None, y0=torch.zeros(()), rtol=rtol, atol=atol)._step_func
