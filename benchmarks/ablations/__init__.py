@@ -10,6 +10,23 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from benchmarks.harness.storage import env_tag
+from sb3_rmbil import demos
+
+
+def harness_returns(run: Path, env_id: str, cell: str) -> dict[str, float]:
+    """The normalized mean return of every variant of the ``rmbil`` cell ``cell`` (e.g. ``n5_s0``) of ``run``'s demos
+    sweep.
+
+    Raises:
+        FileNotFoundError: If the run has no such cell.
+    """
+    path = run / "demos" / "cells" / env_tag(env_id) / "rmbil" / f"{cell}.json"
+    variants = json.loads(path.read_text())["variants"]
+    return {k: float(np.mean(demos.normalize_return(env_id, np.asarray(v["returns"])))) for k, v in variants.items()}
+
 
 def refuse_existing(stem: Path) -> None:
     """Exits with a message if ``stem.json`` or ``stem.md`` exists: an ablation never overwrites its outputs."""

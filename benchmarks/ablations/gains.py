@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from benchmarks import methods as M
-from benchmarks.ablations import refuse_existing, write_result
+from benchmarks.ablations import harness_returns, refuse_existing, write_result
 from benchmarks.experiments.robustness import terrains_for
 from benchmarks.harness.config import HarnessConfig
 from benchmarks.harness.storage import env_tag
@@ -44,15 +44,6 @@ def _fits(run: Path, env_id: str, n_demos: int) -> dict[int, Path]:
     if not found:
         raise SystemExit(f"{root} holds no finished fit with {n_demos} demonstrations (n{n_demos}_s<seed>/rmbil.zip).")
     return dict(sorted(found.items()))
-
-
-def _harness_return(run: Path, env_id: str, n_demos: int, seed: int) -> dict[str, float]:
-    """The cell's harness returns per variant (normalized means), or {} when the cell is not there."""
-    path = run / "demos" / "cells" / env_tag(env_id) / "rmbil" / f"n{n_demos}_s{seed}.json"
-    if not path.exists():
-        return {}
-    variants = json.loads(path.read_text())["variants"]
-    return {k: float(np.mean(demos.normalize_return(env_id, np.asarray(v["returns"])))) for k, v in variants.items()}
 
 
 def _rate(policy: Any, env_id: str, flat_env: str, episodes: int, seed: int, steps: int | None) -> dict[str, float]:
@@ -101,7 +92,10 @@ def study(
     for seed, folder in _fits(run, env_id, n_demos).items():
         learner = M.METHODS["rmbil"].load(folder, env_id, settings)
         policy = learner.model.policy
-        harness = _harness_return(run, env_id, n_demos, seed)
+        try:
+            harness = harness_returns(run, env_id, f"n{n_demos}_s{seed}")
+        except FileNotFoundError:  # a fit whose cell was not evaluated
+            harness = {}
         for env in envs:
             on_terrain = env != env_id
             stream = eval_seed(ROBUST_EVAL_SEED if on_terrain else DEMOS_EVAL_SEED, seed)

@@ -42,7 +42,7 @@ import numpy as np
 import torch
 from stable_baselines3.common.policies import BasePolicy
 
-from benchmarks.ablations import refuse_existing, write_result
+from benchmarks.ablations import harness_returns, refuse_existing, write_result
 from benchmarks.harness.storage import env_tag
 from benchmarks.methods.evaluation import evaluate_returns
 from benchmarks.methods.policies import flat_part
@@ -61,9 +61,8 @@ def _normalized_mean(env_id: str, returns: list[float]) -> float:
 
 def _harness_return(run: Path, env_id: str, name: str, model: RMBIL) -> float:
     """The normalized mean return of the ``rmbil`` cell ``name`` of ``run`` at the fit's training gain."""
-    cell = json.loads((run / "demos" / "cells" / env_tag(env_id) / "rmbil" / f"{name}.json").read_text())
-    variant = next(v for k, v in cell["variants"].items() if k in ("rmbil", f"rmbil[K={model.config.gain:g}]"))
-    return _normalized_mean(env_id, variant["returns"])
+    returns = harness_returns(run, env_id, name)
+    return next(v for k, v in returns.items() if k in ("rmbil", f"rmbil[K={model.config.gain:g}]"))
 
 
 @torch.no_grad()

@@ -30,7 +30,7 @@ _LEGACY: dict[str, Any] = {
 }
 
 
-def _variant_label(name: str, gain: float, loop: str, n_gains: int, n_loops: int) -> str:
+def _variant_label(name: str, gain: float, loop: str, n_gains: int) -> str:
     """``rmbil`` alone for one gain of the ``"error"`` loop; else ``rmbil[K=1]``, ``rmbil[K=1,trajectory]``..."""
     parts = ([f"K={gain:g}"] if n_gains > 1 else []) + ([loop] if loop != "error" else [])
     return f"{name}[{','.join(parts)}]" if parts else name
@@ -157,7 +157,7 @@ class RMBILLearner(Learner):
                 policy.outer_loop = loop
                 for gain in gains:
                     policy.gain = gain
-                    yield _variant_label(self.name, gain, loop, len(gains), len(loops)), policy
+                    yield _variant_label(self.name, gain, loop, len(gains)), policy
         finally:
             policy.gain, policy.outer_loop = saved
 
