@@ -41,7 +41,7 @@ from imitation.algorithms import bc
 from imitation.data import types
 from torch import nn
 
-from benchmarks.methods.evaluation import median_seconds
+from benchmarks.methods.evaluation import alternating_seconds, median_seconds
 from sb3_rmbil import RMBIL
 
 OBS_DIM, ACT_DIM = 11, 3
@@ -198,17 +198,13 @@ def predict_latency(repeats: int = 2000) -> dict[str, float]:
     bc_policy = ActorCriticPolicy(obs_space, act_space, lambda _: 1e-3, net_arch=[320] * 4, activation_fn=nn.ELU)
     bc_trainer = bc.BC(observation_space=obs_space, action_space=act_space, rng=np.random.default_rng(0), policy=bc_policy)
     obs = np.zeros(OBS_DIM, dtype=np.float32)
-    policies = {"rmbil": rmbil.policy, "bc": bc_trainer.policy}
-    # One call of each in turn, so that a slow spell of this shared machine slows both alike.
-    times: dict[str, list[float]] = {name: [] for name in policies}
-    for i in range(repeats + 20):
-        for name, policy in policies.items():
-            start = time.perf_counter()
-            policy.predict(obs, deterministic=True)
-            if i >= 20:
-                times[name].append(time.perf_counter() - start)
+    calls = {
+        name: (lambda p=p: p.predict(obs, deterministic=True))
+        for name, p in (("rmbil", rmbil.policy), ("bc", bc_trainer.policy))
+    }
+    times = alternating_seconds(calls, repeats, warmup=20)
     out = {f"{name}_predict_us": float(np.median(t)) * 1e6 for name, t in times.items()}
-    out["ratio"] = float(np.median(np.array(times["rmbil"]) / np.array(times["bc"])))
+    out["ratio"] = float(np.median(times["rmbil"] / times["bc"]))
     return out
 
 

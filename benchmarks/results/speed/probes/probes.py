@@ -24,6 +24,7 @@ import torch
 from imitation.algorithms import bc
 from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 
+from benchmarks.methods.evaluation import alternating_seconds
 from benchmarks.speed import ACT_DIM, OBS_DIM, _synthetic_demos
 from sb3_rmbil import RMBIL
 from sb3_rmbil.noise_injection import StateNoiseInjection
@@ -45,19 +46,11 @@ def _model_and_losses() -> tuple[RMBIL, Callable[[], torch.Tensor], Callable[[],
 
 def _paired(sides: dict[str, Callable[[], object]], n: int, warmup: int = 2) -> dict[str, float]:
     """Median seconds of each side and the median ratio of every other side to the first, alternating calls."""
-    for fn in sides.values():
-        for _ in range(warmup):
-            fn()
+    times = alternating_seconds(sides, n, warmup)
     names = list(sides)
-    times: dict[str, list[float]] = {name: [] for name in names}
-    for i in range(n):
-        for name in names if i % 2 else names[::-1]:
-            start = time.perf_counter()
-            sides[name]()
-            times[name].append(time.perf_counter() - start)
     out = {f"{name}_ms": float(np.median(t)) * 1e3 for name, t in times.items()}
     for name in names[1:]:
-        out[f"{name}/{names[0]}"] = float(np.median(np.array(times[name]) / np.array(times[names[0]])))
+        out[f"{name}/{names[0]}"] = float(np.median(times[name] / times[names[0]]))
     return out
 
 
