@@ -142,6 +142,29 @@ def test_first_episodes_regenerate(env_id: str, kind: str) -> None:
         np.testing.assert_allclose(new[:CROSS_CPU_STEPS], shipped[:CROSS_CPU_STEPS], rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.parametrize("env_id,kind", [(env_id, kind) for env_id in demos.shipped_envs() for kind in demos.KINDS])
+def test_whole_first_episode_is_the_experts_under_teacher_forcing(env_id: str, kind: str) -> None:
+    """Every action of a shipped episode is the expert's on the shipped observation, with the episode's noise draws.
+
+    The regenerator's noise comes from ``default_rng(seed)``, drawn in step order, so feeding the expert the shipped
+    observations (not its own, which drift apart on another CPU, see above) must give back every shipped action to
+    round-off, over the whole episode: what the first-steps comparison cannot check on such a CPU.
+    """
+    first = demos.load(env_id, 1, kind=kind)[0]
+    seed = int(demos.load_arrays(env_id, kind)["seeds"][0])
+    policy, space = experts.load(env_id), gym.make(env_id).action_space
+    rng = np.random.default_rng(seed)
+    is_dict = not isinstance(first.obs, np.ndarray)
+    actions = []
+    for t in range(len(first.acts)):
+        obs = {key: first.obs.get(key)[t] for key in first.obs.keys()} if is_dict else first.obs[t]
+        if kind == "stochastic":
+            actions.append(policy.sample(obs, rng, clip=True))
+        else:
+            actions.append(np.clip(policy.distribution_params(obs)[0], space.low, space.high))
+    np.testing.assert_allclose(np.asarray(actions, np.float32), first.acts, rtol=1e-5, atol=1e-5)
+
+
 @pytest.mark.parametrize("env_id", SHIPPED)
 def test_reference_consistent_with_demos(env_id: str) -> None:
     ref = demos.reference_returns(env_id)
