@@ -81,8 +81,19 @@ class RMBILEnsemblePolicy(FiniteObservationPolicy):
             member.outer_loop = value
 
     @property
+    def position_dims(self) -> tuple[int, ...] | None:
+        """The members' position dims (the ``"kinematic"`` loop's). Settable: it sets all of them."""
+        return self.members[0].position_dims
+
+    @position_dims.setter
+    def position_dims(self, value: Sequence[int] | None) -> None:
+        for member in self.members:
+            member.position_dims = value
+
+    @property
     def carries_state(self) -> bool:
-        """True with the ``"trajectory"`` outer loop; the state holds one reference per member."""
+        """True with a stateful outer loop (``"trajectory"``, ``"kinematic"``); the state holds one reference per
+        member."""
         return self.members[0].carries_state
 
     def _step(

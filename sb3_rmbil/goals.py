@@ -187,8 +187,18 @@ class GoalConditionedPolicy(FiniteObservationPolicy):
         self.flat_policy.outer_loop = value
 
     @property
+    def position_dims(self) -> Any:
+        """The flat policy's position dims (indices into ``[observation, desired_goal]``). Settable."""
+        return self.flat_policy.position_dims
+
+    @position_dims.setter
+    def position_dims(self, value: Any) -> None:
+        self.flat_policy.position_dims = value
+
+    @property
     def carries_state(self) -> bool:
-        """Whether the flat policy carries a state between steps (RMBIL's ``"trajectory"`` loop)."""
+        """Whether the flat policy carries a state between steps (RMBIL's ``"trajectory"`` and ``"kinematic"``
+        loops)."""
         return bool(getattr(self.flat_policy, "carries_state", False))
 
     def predict(

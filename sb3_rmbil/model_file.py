@@ -58,6 +58,7 @@ class ModelFileMixin:
             "action_space": box_to_json(self.action_space),
             "gain": np.asarray(self.policy.gain).tolist(),
             "outer_loop": self.policy.outer_loop,
+            "position_dims": None if self.policy.position_dims is None else list(self.policy.position_dims),
             **({"goal_space": goals.space_to_json(self.goal_space)} if self.goal_space is not None else {}),
             "fitted_statistics": self._fitted_statistics,
         }
@@ -135,6 +136,7 @@ class ModelFileMixin:
                     "The file was edited or is damaged: save the model again."
                 ) from None
         model.policy.gain = meta["gain"]
+        model.policy.position_dims = meta.get("position_dims")  # before the loop that may need them
         model.policy.outer_loop = meta.get("outer_loop", "error")  # files from before the outer loop: Eq. (5)
         model._fitted_statistics = bool(meta.get("fitted_statistics", True))
         if demonstrations is not None:

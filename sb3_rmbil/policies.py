@@ -14,6 +14,13 @@ How ``K_n`` enters is the policy's outer loop (:data:`OUTER_LOOPS`):
   ``r_{t+1} = decoder(z, x_t)``. On the data (``x_t = r_t``) that is the demonstrated step whatever ``K_n``; an error
   to the reference decays as ``exp(-K_n)`` per sample, so ``K_n`` is a rate per sample: 10 is deadbeat (the
   ``"error"`` loop at its training gain), 1 removes 63 % of an error per step, 0.1 about 10 %.
+* ``"kinematic"`` (beyond the paper, issue #15): the ``"trajectory"`` loop on the **positions** alone, a cascade.
+  The error ``x_t - r_t`` is carried, decaying as ``exp(-K_n)`` per sample, only in the dims named by
+  :attr:`RMBILPolicy.position_dims`; the velocities (and every other dim) are asked for the proposal itself, as the
+  ``"error"`` loop at its training gain asks. So ``K_n`` sets how fast a position error is removed, while the
+  controller keeps tracking the demonstrated motion; on Hopper the ``"trajectory"`` loop at 0.1 carried the
+  velocity errors too, and fell. ``sb3_rmbil.envs.position_dims(env_id)`` gives the dims of the envs this project
+  ships demonstrations for.
 """
 
 from __future__ import annotations
@@ -38,8 +45,33 @@ OUTER_LOOPS: Registry[str] = Registry(
     {
         "error": "nu = K_n (x_r - x_t), x_r the proposed next state (Eq. (5)); stateless",
         "trajectory": "the reference carried between steps, its error decaying as exp(-K_n) per sample; stateful",
+        "kinematic": "the trajectory loop on the position dims only (policy.position_dims); stateful",
     },
 )
+
+#: The outer loops that carry the last reference in SB3's recurrent ``state``.
+STATEFUL_LOOPS = ("trajectory", "kinematic")
+
+
+def check_position_dims(position_dims: Sequence[int], state_dim: int) -> tuple[int, ...]:
+    """Validates the indices of the state's position dims (for the ``"kinematic"`` outer loop).
+
+    Raises:
+        ValueError: If they are empty, repeat, or are not integers in ``[0, state_dim)``.
+    """
+    dims = tuple(position_dims)
+    if not dims or any(isinstance(d, bool) or not isinstance(d, (int, np.integer)) for d in dims):
+        raise ValueError(
+            f"position_dims must be a non-empty sequence of state indices, e.g. (0, 1, 2, 3, 4) for Hopper-v4 "
+            f"(sb3_rmbil.envs.position_dims gives them for the shipped envs), got {position_dims!r}."
+        )
+    dims = tuple(int(d) for d in dims)
+    if len(set(dims)) != len(dims) or min(dims) < 0 or max(dims) >= state_dim:
+        raise ValueError(
+            f"position_dims must be distinct indices in [0, {state_dim}) (the state has {state_dim} dims), "
+            f"got {position_dims!r}."
+        )
+    return dims
 
 
 def check_gain(gain: float | Sequence[float] | np.ndarray, state_dim: int) -> torch.Tensor:
@@ -155,8 +187,14 @@ class RMBILPolicy(FiniteObservationPolicy):
         obs_normalizer: State normalization.
         act_normalizer: Action normalization.
         gain: ``K_n`` at inference, scalar or per state dimension.
-        outer_loop: How ``K_n`` enters (:data:`OUTER_LOOPS`): ``"error"`` (Eq. (5)) or ``"trajectory"`` (the
-            feed-forward law; ``predict`` then carries the last reference in SB3's ``state``, see the module).
+        outer_loop: How ``K_n`` enters (:data:`OUTER_LOOPS`): ``"error"`` (Eq. (5)), ``"trajectory"`` (the
+            feed-forward law; ``predict`` then carries the last reference in SB3's ``state``, see the module) or
+            ``"kinematic"`` (the same on ``position_dims`` only).
+        position_dims: Indices of the state's position dims, which the ``"kinematic"`` loop needs (e.g.
+            ``sb3_rmbil.envs.position_dims("Hopper-v4")``); None when unknown.
+
+    Raises:
+        ValueError: For a bad gain or ``position_dims``, or ``outer_loop="kinematic"`` without ``position_dims``.
     """
 
     def __init__(
@@ -169,6 +207,7 @@ class RMBILPolicy(FiniteObservationPolicy):
         act_normalizer: Normalizer,
         gain: float | Sequence[float] = 0.1,
         outer_loop: str = "error",
+        position_dims: Sequence[int] | None = None,
     ) -> None:
         super().__init__(observation_space, action_space)
         self.controller = controller
@@ -176,7 +215,11 @@ class RMBILPolicy(FiniteObservationPolicy):
         self.obs_normalizer = obs_normalizer
         self.act_normalizer = act_normalizer
         self.register_buffer("_gain", check_gain(gain, observation_space.shape[0]))
-        self._outer_loop = OUTER_LOOPS.check(outer_loop)
+        self.register_buffer("_carried", torch.ones(observation_space.shape[0]), persistent=False)
+        self._position_dims: tuple[int, ...] | None = None
+        self._outer_loop = "error"
+        self.position_dims = position_dims
+        self.outer_loop = outer_loop
 
     @property
     def gain(self) -> float | np.ndarray:
@@ -195,12 +238,40 @@ class RMBILPolicy(FiniteObservationPolicy):
 
     @outer_loop.setter
     def outer_loop(self, value: str) -> None:
-        self._outer_loop = OUTER_LOOPS.check(value)
+        OUTER_LOOPS.check(value)
+        if value == "kinematic" and self._position_dims is None:
+            raise ValueError(
+                "outer_loop='kinematic' carries the errors of the position dims only: set policy.position_dims first "
+                "(the state indices that are positions; sb3_rmbil.envs.position_dims(env_id) gives them for the "
+                "shipped envs, e.g. (0, 1, 2, 3, 4) for Hopper-v4)."
+            )
+        self._outer_loop = value
+        self._update_carried()
+
+    @property
+    def position_dims(self) -> tuple[int, ...] | None:
+        """Indices of the state's position dims (the ``"kinematic"`` loop's), or None. Settable."""
+        return self._position_dims
+
+    @position_dims.setter
+    def position_dims(self, value: Sequence[int] | None) -> None:
+        if value is None and self._outer_loop == "kinematic":
+            raise ValueError("The 'kinematic' outer loop needs position_dims: set policy.outer_loop first.")
+        self._position_dims = None if value is None else check_position_dims(value, self.observation_space.shape[0])
+        self._update_carried()
+
+    def _update_carried(self) -> None:
+        """The dims whose error to the last reference is carried: all (``"trajectory"``) or the positions."""
+        carried = torch.ones_like(self._carried)
+        if self._outer_loop == "kinematic":
+            carried.zero_()
+            carried[list(self._position_dims or ())] = 1.0
+        self._carried = carried
 
     @property
     def carries_state(self) -> bool:
-        """True with the ``"trajectory"`` outer loop: ``predict`` needs the reference it returned last step."""
-        return self._outer_loop == "trajectory"
+        """True with the ``"trajectory"`` and ``"kinematic"`` loops: ``predict`` needs the last step's reference."""
+        return self._outer_loop in STATEFUL_LOOPS
 
     def reference(self, observation: torch.Tensor, deterministic: bool = True) -> torch.Tensor:
         """The generator's proposed next state ``x_r``, in raw units."""
@@ -214,7 +285,7 @@ class RMBILPolicy(FiniteObservationPolicy):
         starts: torch.Tensor | None,
         deterministic: bool,
     ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
-        """Raw actions and ``(r_{t+1},)``, the proposed reference in raw units (the state of the trajectory loop).
+        """Raw actions and ``(r_{t+1},)``, the proposed reference in raw units (the state of the stateful loops).
 
         Raises:
             ValueError: If ``previous`` is not one reference per observation.
@@ -235,7 +306,7 @@ class RMBILPolicy(FiniteObservationPolicy):
                 r = self.obs_normalizer(previous[0])
                 if starts is not None:
                     r = torch.where(starts[:, None], x, r)
-                target = x_ref + torch.exp(-self._gain) * (x - r)
+                target = x_ref + torch.exp(-self._gain) * self._carried * (x - r)
             u = self.controller.track(x, target, self.controller.train_gain)
         return self.act_normalizer.inverse(u), (self.obs_normalizer.inverse(x_ref),)
 
@@ -251,4 +322,5 @@ class RMBILPolicy(FiniteObservationPolicy):
             action_space=self.action_space,
             gain=self.gain,
             outer_loop=self.outer_loop,
+            position_dims=self.position_dims,
         )

@@ -90,8 +90,13 @@ def test_trajectory_loop_keeps_one_reference_per_member(fitted, demos) -> None:
             np.testing.assert_allclose(state[m], member.reference(torch.as_tensor(obs)).detach().numpy(), atol=1e-6)
         with pytest.raises(ValueError, match="one reference per member"):
             policy.predict(obs, state=state[:1], deterministic=True)
+        policy.position_dims = [0]
+        policy.outer_loop = "kinematic"
+        assert [m.position_dims for m in policy.members] == [(0,)] * 2 and policy.position_dims == (0,)
+        assert [m.outer_loop for m in policy.members] == ["kinematic"] * 2 and policy.carries_state
     finally:
         policy.outer_loop = "error"
+        policy.position_dims = None
 
 
 def test_save_load_round_trip_and_no_overwrite(tmp_path, demos, fitted) -> None:

@@ -159,8 +159,12 @@ def test_trajectory_loop_carries_the_flat_reference(fetch_model: RMBIL) -> None:
         policy.gain = 1.0
         moved, _ = policy.predict(batch, state=(state[0] + 0.05,), deterministic=True)
         assert not np.allclose(moved, actions)
+        policy.position_dims = [0, 1, 2]
+        policy.outer_loop = "kinematic"
+        assert policy.flat_policy.position_dims == (0, 1, 2) and policy.carries_state
     finally:
         policy.outer_loop, policy.gain = "error", fetch_model.config.gain
+        policy.position_dims = None
 
 
 def test_save_and_load_keep_the_dict_space(fetch_model: RMBIL, tmp_path) -> None:

@@ -1,4 +1,5 @@
-"""The inference policy's outer loops (``sb3_rmbil.policies``): Eq. (5) and the feed-forward ``"trajectory"`` loop."""
+"""The inference policy's outer loops (``sb3_rmbil.policies``): Eq. (5), the feed-forward ``"trajectory"`` loop and
+its cascade on the positions, ``"kinematic"``."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_rmbil import RMBIL
-from sb3_rmbil.policies import OUTER_LOOPS, RMBILPolicy
+from sb3_rmbil.policies import OUTER_LOOPS, RMBILPolicy, check_position_dims
 from tests import input_affine
 
 
@@ -28,7 +29,7 @@ def obs(affine_demos) -> np.ndarray:
 
 
 def test_outer_loops_are_registered_and_checked(policy) -> None:
-    assert sorted(OUTER_LOOPS) == ["error", "trajectory"]
+    assert sorted(OUTER_LOOPS) == ["error", "kinematic", "trajectory"]
     assert policy.outer_loop == "error" and not policy.carries_state
     with pytest.raises(ValueError, match="Unknown outer loop 'feedforward'; valid names are"):
         policy.outer_loop = "feedforward"
@@ -69,6 +70,60 @@ def test_trajectory_loop_decays_the_error_to_the_last_reference_at_the_gain(poli
     far, _ = policy.predict(obs, state=(last,), deterministic=True)
     fresh, _ = policy.predict(obs, deterministic=True)
     assert np.abs(far - fresh).max() > 1e-3  # the carried reference changes the action
+
+
+def test_kinematic_loop_needs_valid_position_dims(policy) -> None:
+    assert policy.position_dims is None
+    with pytest.raises(ValueError, match="set policy.position_dims first"):
+        policy.outer_loop = "kinematic"
+    assert policy.outer_loop == "error"
+    for bad in ([], [0, 0], [2], [-1], [0.5], [True]):
+        with pytest.raises(ValueError, match="position_dims must be"):
+            policy.position_dims = bad
+    policy.position_dims = np.array([0])
+    assert policy.position_dims == (0,)
+    policy.outer_loop = "kinematic"
+    assert policy.carries_state
+    with pytest.raises(ValueError, match="needs position_dims"):
+        policy.position_dims = None
+    assert check_position_dims(range(2), 2) == (0, 1)
+
+
+def test_kinematic_loop_carries_the_error_of_the_positions_only(policy, obs) -> None:
+    policy.position_dims = [0]
+    policy.outer_loop = "kinematic"
+    last = obs + 0.3
+    with torch.no_grad():
+        x = policy.obs_normalizer(torch.as_tensor(obs))
+        r = policy.obs_normalizer(torch.as_tensor(last))
+        proposed = policy.generator.reference(x, True)
+    carried = torch.tensor([1.0, 0.0])
+    low, high = policy.action_space.low, policy.action_space.high
+    for gain in (0.5, 2.0):
+        policy.gain = gain
+        with torch.no_grad():
+            target = proposed + np.exp(-gain) * carried * (x - r)
+            expected = policy.controller.track(x, target, policy.controller.train_gain)
+        actions, state = policy.predict(obs, state=(last,), deterministic=True)
+        np.testing.assert_allclose(actions, np.clip(policy.act_normalizer.inverse(expected).numpy(), low, high), atol=1e-5)
+        np.testing.assert_allclose(state[0], policy.reference(torch.as_tensor(obs)).detach().numpy(), atol=1e-6)
+    velocity_on_time = np.stack([last[:, 0], obs[:, 1]], axis=1)  # the same position error, no velocity error
+    moved_velocity, _ = policy.predict(obs, state=(velocity_on_time,), deterministic=True)
+    only_position, _ = policy.predict(obs, state=(last,), deterministic=True)
+    np.testing.assert_allclose(moved_velocity, only_position, atol=1e-6)  # the velocity's error is not carried
+    fresh, _ = policy.predict(obs, deterministic=True)
+    assert np.abs(only_position - fresh).max() > 1e-3  # the position's is
+
+
+def test_kinematic_loop_on_every_dim_is_the_trajectory_loop(policy, obs) -> None:
+    last = obs + 0.3
+    policy.gain = 0.7
+    policy.outer_loop = "trajectory"
+    trajectory, _ = policy.predict(obs, state=(last,), deterministic=True)
+    policy.position_dims = [0, 1]
+    policy.outer_loop = "kinematic"
+    kinematic, _ = policy.predict(obs, state=(last,), deterministic=True)
+    np.testing.assert_array_equal(kinematic, trajectory)
 
 
 def test_episode_start_resets_the_reference_of_its_rows(policy, obs) -> None:
@@ -122,6 +177,13 @@ def test_outer_loop_survives_save_and_load_and_old_files_read_as_error(tmp_path,
     meta, state = model.archive_parts()
     del meta["outer_loop"]  # a file written before the outer loop existed
     assert RMBIL.from_archive_parts(meta, state, "cpu").policy.outer_loop == "error"
+    model.policy.position_dims = [1]
+    model.policy.outer_loop = "kinematic"
+    loaded = RMBIL.load(model.save(tmp_path / "kinematic"))
+    assert loaded.policy.outer_loop == "kinematic" and loaded.policy.position_dims == (1,)
+    meta, state = model.archive_parts()
+    del meta["position_dims"], meta["outer_loop"]  # a file written before the kinematic loop existed
+    assert RMBIL.from_archive_parts(meta, state, "cpu").policy.position_dims is None
 
 
 def test_imitation_rollout_carries_the_state(policy) -> None:

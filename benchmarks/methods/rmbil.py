@@ -15,6 +15,7 @@ from benchmarks.methods.evaluation import env_spaces
 from benchmarks.seeds import MEMBER_SEED_STRIDE
 from sb3_rmbil import RMBIL, RMBILEnsemble, goals
 from sb3_rmbil.dataset import action_excitation
+from sb3_rmbil.envs import POSITION_DIMS, position_dims
 from sb3_rmbil.policies import OUTER_LOOPS
 from sb3_rmbil.presets import make_config
 
@@ -46,7 +47,8 @@ class RMBILLearner(Learner):
             ``rmbil[K=k]``. With a single gain the variant is just ``rmbil``.
         eval_outer_loops: Outer loops set at inference (``model.policy.outer_loop``,
             :data:`sb3_rmbil.policies.OUTER_LOOPS`); each gain is evaluated with each, and a loop other than
-            ``"error"`` is named in the variant (``rmbil[K=1,trajectory]``).
+            ``"error"`` is named in the variant (``rmbil[K=1,trajectory]``). ``"kinematic"`` takes the env's position
+            dims from ``sb3_rmbil.envs.position_dims``.
         device: Torch device.
         n_members: Fits per cell (``sb3_rmbil.RMBILEnsemble``, acting with their mean clipped action); member ``m``
             has seed ``seed + m * MEMBER_SEED_STRIDE``. 1 (the default) is one plain RMBIL fit.
@@ -129,7 +131,7 @@ class RMBILLearner(Learner):
     def _fit(self, demos, env_id, seed, *, logger, progress_bar) -> dict[str, Any]:
         self.model = self._make_model(demos, env_id, seed, logger)
         self._learn(progress_bar)
-        self._policy = self.model.policy
+        self._use_policy(env_id)
         flat, _ = goals.flatten_demonstrations(demos, None, flat_model=False)  # a goal task's DictObs as RMBIL's state
         return dict(self._fit_info(), action_excitation=action_excitation(flat))
 
@@ -169,7 +171,14 @@ class RMBILLearner(Learner):
     def _load(self, directory: Path, env_id: str) -> None:
         cls = RMBIL if self._n_members == 1 else RMBILEnsemble
         self.model = cls.load(directory / "rmbil.zip", device=self.settings["device"])
+        self._use_policy(env_id)
+
+    def _use_policy(self, env_id: str) -> None:
+        """Takes the model's policy, with the env's position dims where they are known (the ``"kinematic"`` loop's;
+        a fit stored before the loop existed has none)."""
         self._policy = self.model.policy
+        if self._policy.position_dims is None and env_id in POSITION_DIMS:
+            self._policy.position_dims = position_dims(env_id)
 
 
 class MBILLearner(RMBILLearner):
@@ -253,7 +262,7 @@ class MBILLearner(RMBILLearner):
                 "RMBIL configuration and cell, or set reuse_dynamics=False for mbil."
             ) from None
         self._learn(progress_bar)  # phase 1 is recorded as "reused"
-        self._policy = self.model.policy
+        self._use_policy(env_id)
         donor_phases = [p for p in donor_info["phases"] if p["phase"] == "dynamics"]  # one per member
         return dict(
             self._fit_info(),

@@ -142,3 +142,19 @@ def test_rmbil_variants_cover_every_gain_and_outer_loop_and_restore_the_policy(a
     bad.model = learner.model
     with pytest.raises(ValueError, match="Unknown outer loop 'feedforward'"):
         list(bad.variants("demos"))
+
+
+def test_rmbil_learner_gives_the_policy_the_envs_position_dims(affine_mbil) -> None:
+    """The ``"kinematic"`` loop's dims come from ``sb3_rmbil.envs.position_dims`` for a listed env; elsewhere the
+    variant fails with the policy's own message."""
+    import copy
+
+    learner = M.make_learner("rmbil", eval_gains=[1.0], eval_outer_loops=["kinematic"])
+    learner.model = copy.deepcopy(affine_mbil)
+    learner._use_policy("an unlisted env")
+    assert learner.policy.position_dims is None
+    with pytest.raises(ValueError, match="set policy.position_dims first"):
+        list(learner.variants("demos"))
+    learner._use_policy("MountainCarContinuous-v0")  # one position dim, as the toy's first
+    assert learner.policy.position_dims == (0,)
+    assert [(name, policy.outer_loop) for name, policy in learner.variants("demos")] == [("rmbil[kinematic]", "kinematic")]
