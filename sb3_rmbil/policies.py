@@ -256,7 +256,7 @@ class RMBILPolicy(FiniteObservationPolicy):
     @position_dims.setter
     def position_dims(self, value: Sequence[int] | None) -> None:
         if value is None and self._outer_loop == "kinematic":
-            raise ValueError("The 'kinematic' outer loop needs position_dims: set policy.outer_loop first.")
+            raise ValueError("The 'kinematic' outer loop needs position_dims: set policy.outer_loop to another loop first.")
         self._position_dims = None if value is None else check_position_dims(value, self.observation_space.shape[0])
         self._update_carried()
 
