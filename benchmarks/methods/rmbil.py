@@ -15,7 +15,7 @@ from benchmarks.methods.evaluation import env_spaces
 from benchmarks.seeds import MEMBER_SEED_STRIDE
 from sb3_rmbil import RMBIL, RMBILEnsemble, goals
 from sb3_rmbil.dataset import action_excitation
-from sb3_rmbil.envs import POSITION_DIMS, position_dims
+from sb3_rmbil.envs import position_dims
 from sb3_rmbil.policies import OUTER_LOOPS
 from sb3_rmbil.presets import make_config
 
@@ -177,8 +177,13 @@ class RMBILLearner(Learner):
         """Takes the model's policy, with the env's position dims where they are known (the ``"kinematic"`` loop's;
         a fit stored before the loop existed has none)."""
         self._policy = self.model.policy
-        if self._policy.position_dims is None and env_id in POSITION_DIMS:
-            self._policy.position_dims = position_dims(env_id)
+        if self._policy.position_dims is not None:
+            return
+        try:
+            dims = position_dims(env_id)
+        except ValueError:  # a layout not listed: the "kinematic" loop, if asked for, says what to set
+            return
+        self._policy.position_dims = dims
 
 
 class MBILLearner(RMBILLearner):

@@ -158,3 +158,6 @@ def test_rmbil_learner_gives_the_policy_the_envs_position_dims(affine_mbil) -> N
     learner._use_policy("MountainCarContinuous-v0")  # one position dim, as the toy's first
     assert learner.policy.position_dims == (0,)
     assert [(name, policy.outer_loop) for name, policy in learner.variants("demos")] == [("rmbil[kinematic]", "kinematic")]
+    learner.policy.position_dims = None
+    with pytest.raises(ValueError, match="distinct indices in"):  # a terrain has its base env's: Hopper's 5
+        learner._use_policy("sb3_rmbil/HopperUneven-v0")
