@@ -146,9 +146,10 @@ def test_first_episodes_regenerate(env_id: str, kind: str) -> None:
 def test_whole_first_episode_is_the_experts_under_teacher_forcing(env_id: str, kind: str) -> None:
     """Every action of a shipped episode is the expert's on the shipped observation, with the episode's noise draws.
 
-    The regenerator's noise comes from ``default_rng(seed)``, drawn in step order, so feeding the expert the shipped
-    observations (not its own, which drift apart on another CPU, see above) must give back every shipped action to
-    round-off, over the whole episode: what the first-steps comparison cannot check on such a CPU.
+    The regenerator's noise comes from ``default_rng(seed)``, drawn in step order, so feeding its action rule
+    (``make_demos.expert_action``) the shipped observations (not its own, which drift apart on another CPU, see
+    above) must give back every shipped action to round-off, over the whole episode: what the first-steps comparison
+    cannot check on such a CPU.
     """
     first = demos.load(env_id, 1, kind=kind)[0]
     seed = int(demos.load_arrays(env_id, kind)["seeds"][0])
@@ -158,11 +159,8 @@ def test_whole_first_episode_is_the_experts_under_teacher_forcing(env_id: str, k
     actions = []
     for t in range(len(first.acts)):
         obs = {key: first.obs.get(key)[t] for key in first.obs.keys()} if is_dict else first.obs[t]
-        if kind == "stochastic":
-            actions.append(policy.sample(obs, rng, clip=True))
-        else:
-            actions.append(np.clip(policy.distribution_params(obs)[0], space.low, space.high))
-    np.testing.assert_allclose(np.asarray(actions, np.float32), first.acts, rtol=1e-5, atol=1e-5)
+        actions.append(make_demos.expert_action(policy, obs, rng, kind, space))
+    np.testing.assert_allclose(np.asarray(actions), first.acts, rtol=1e-5, atol=1e-5)
 
 
 @pytest.mark.parametrize("env_id", SHIPPED)

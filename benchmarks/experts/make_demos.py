@@ -60,6 +60,16 @@ def success_on_termination(env_id: str) -> bool:
     return env_id in ZOO and ZOO[env_id].success_on_termination
 
 
+def expert_action(policy: Expert, obs: Any, rng: np.random.Generator, kind: str, space: gym.spaces.Box) -> np.ndarray:
+    """The action a demonstration of ``kind`` records on ``obs``: a clipped sample of the expert's Gaussian (noise from
+    ``rng``, one draw per step) for ``"stochastic"``, its clipped mean for ``"deterministic"``; float32."""
+    if kind == "stochastic":
+        action = policy.sample(obs, rng, clip=True)
+    else:
+        action = np.clip(policy.distribution_params(obs)[0], space.low, space.high)
+    return action.astype(np.float32)
+
+
 def rollout_episode(env: gym.Env, policy: Expert, seed: int, kind: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
     """Run one episode from ``env.reset(seed=seed)``.
 
@@ -79,13 +89,8 @@ def rollout_episode(env: gym.Env, policy: Expert, seed: int, kind: str) -> tuple
     rng = np.random.default_rng(seed)
     obs, _ = env.reset(seed=seed)
     all_obs, all_acts, all_rews = [obs], [], []
-    low, high = env.action_space.low, env.action_space.high
     while True:
-        if kind == "stochastic":
-            action = policy.sample(obs, rng, clip=True)
-        else:
-            action = np.clip(policy.distribution_params(obs)[0], low, high)
-        action = action.astype(np.float32)
+        action = expert_action(policy, obs, rng, kind, env.action_space)
         obs, rew, terminated, truncated, info = env.step(action)
         all_obs.append(obs)
         all_acts.append(action)
