@@ -108,17 +108,24 @@ def open_run(config: HarnessConfig, methods: Iterable[str]) -> None:
 def _check_or_write(
     path: Path, wanted: dict[str, Any], what: str, comparable: Callable[[dict[str, Any]], dict[str, Any]] | None = None
 ) -> None:
-    """Writes ``wanted`` to ``path``, or checks that the record there (through ``comparable``) equals it."""
+    """Writes ``wanted`` to ``path``, or checks that the record there (through ``comparable``) equals it.
+
+    Several processes may open one run folder at once (disjoint cells of one run): the one that loses the race to
+    write the record checks it like a resumed run would.
+    """
     wanted = json.loads(json.dumps(wanted, default=_json_default))
-    if path.exists():
-        stored = read_json(path)
-        stored = stored if comparable is None else json.loads(json.dumps(comparable(stored), default=_json_default))
-        if stored != wanted:
-            diff = sorted(k for k in set(stored) | set(wanted) if stored.get(k) != wanted.get(k))
-            raise RunSettingsError(
-                f"{path.parent if what == 'the run' else path} was started with other settings for {what} "
-                f"(differing: {diff}; stored {[stored.get(k) for k in diff]}, now {[wanted.get(k) for k in diff]}). "
-                "Finished cells are never mixed with cells of other settings: pass a new --name."
-            )
-    else:
-        write_json_once(path, wanted)
+    if not path.exists():
+        try:
+            write_json_once(path, wanted)
+            return
+        except FileExistsError:  # another process wrote it meanwhile (atomically): check it below
+            pass
+    stored = read_json(path)
+    stored = stored if comparable is None else json.loads(json.dumps(comparable(stored), default=_json_default))
+    if stored != wanted:
+        diff = sorted(k for k in set(stored) | set(wanted) if stored.get(k) != wanted.get(k))
+        raise RunSettingsError(
+            f"{path.parent if what == 'the run' else path} was started with other settings for {what} "
+            f"(differing: {diff}; stored {[stored.get(k) for k in diff]}, now {[wanted.get(k) for k in diff]}). "
+            "Finished cells are never mixed with cells of other settings: pass a new --name."
+        )

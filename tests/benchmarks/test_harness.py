@@ -198,6 +198,29 @@ def test_resume_compares_a_field_added_later_on_what_it_means(tmp_path: Path, fi
                 storage.open_run(config, ["rmbil"])
 
 
+@pytest.mark.parametrize("same_settings", [True, False])
+def test_two_processes_opening_one_run_folder_at_once(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, same_settings: bool
+) -> None:
+    """Another process writes a settings record between this one's look and its write (two workers started together
+    on disjoint cells): the record is checked as on a resume, not a crash."""
+    config = _config(tmp_path / "run")
+    other = _config(tmp_path / "run", method_settings={"bc": dict(n_batches=6, log_interval=1)})
+    write = storage.write_json_once
+
+    def raced(path: Path, obj: dict) -> None:
+        if path.name == "bc.json":  # the other process's record lands first
+            write(path, (config if same_settings else other).learner("bc").fingerprint())
+        write(path, obj)
+
+    monkeypatch.setattr(storage, "write_json_once", raced)
+    if same_settings:
+        storage.open_run(config, ["bc"])
+    else:
+        with pytest.raises(hconfig.RunSettingsError, match="method 'bc'"):
+            storage.open_run(config, ["bc"])
+
+
 def test_saved_policy_reloads_identically(tmp_path: Path) -> None:
     config = _config(tmp_path / "run")
     storage.open_run(config, ["bc"])
