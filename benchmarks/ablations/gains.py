@@ -7,8 +7,8 @@ and evaluated at every gain of ``--gains`` with every outer loop of ``--loops`` 
   ``"error"`` loop at the cell's evaluated gain repeats the cell's harness return (printed beside it, a check);
 * with ``--terrains``, on every ``sb3_rmbil`` terrain built on the env, on the robustness experiment's stream
   (``ROBUST_EVAL_SEED``), as that experiment runs them: 1000 steps with falls ignored, normalized against the flat
-  env's reference with termination ignored, plus the share of episodes without a fall (the terrain's
-  ``is_healthy`` never false) and the distance walked (``x_position``, m).
+  env's reference with termination ignored, plus the share of episodes without a fall (the env never
+  signalled a termination) and the distance walked (``x_position``, m).
 
 Writes ``gains_<env>_n<demos>.json`` and ``.md`` into the run folder (``--out`` elsewhere) and refuses to overwrite.
 
@@ -48,28 +48,16 @@ def _fits(run: Path, env_id: str, n_demos: int) -> dict[int, Path]:
 
 def _rate(policy: Any, env_id: str, flat_env: str, episodes: int, seed: int, steps: int | None) -> dict[str, float]:
     """Normalized mean return and mean length; on a terrain (``steps`` given: falls ignored, ``steps`` long) also
-    the share of episodes without a fall (``is_healthy`` never false) and the mean distance walked (m)."""
+    the share of episodes without a fall and the mean distance walked (m), as the robustness experiment records them
+    (:func:`benchmarks.methods.evaluate_episodes`)."""
     kwargs = dict(ignore_termination=True, max_episode_steps=steps) if steps else {}
-    start: dict[int, float] = {}
-    fallen: dict[int, bool] = {}
-    no_fall: list[bool] = []
-    distance: list[float] = []
-
-    def on_step(local: dict[str, Any], _: dict[str, Any]) -> None:
-        info, i = local["info"], local["i"]
-        start.setdefault(i, float(info.get("x_position", np.nan)))
-        fallen[i] = fallen.get(i, False) or not info.get("is_healthy", True)
-        if local["done"] and "episode" in info:  # counted by evaluate_policy
-            no_fall.append(not fallen.pop(i))
-            distance.append(float(info.get("x_position", np.nan)) - start.pop(i))
-
-    out = M.evaluate_episodes(policy, env_id, episodes, seed, callback=on_step, **kwargs)
+    out = M.evaluate_episodes(policy, env_id, episodes, seed, **kwargs)
     returns = np.asarray(out["returns"])
     termination = "ignored" if steps else "honoured"
     row = dict(normalized=float(np.mean(demos.normalize_return(flat_env, returns, termination))))
     row["mean_length"] = float(np.mean(out["lengths"]))
     if steps:
-        row.update(no_fall=float(np.mean(no_fall)), distance=float(np.mean(distance)))
+        row.update(no_fall=1.0 - float(np.mean(out["falls"])), distance=float(np.mean(out["distances"])))
     return row
 
 

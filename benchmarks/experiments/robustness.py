@@ -48,10 +48,8 @@ def robustness_cell(config: HarnessConfig, env_id: str, terrain: str, method: st
     kwargs = dict(ignore_termination=True, max_episode_steps=config.robust_steps)
     if seed is None:
         policy = _reference_policy(env_id, method, eval_seed)
-        returns, lengths = M.evaluate_returns(
-            policy, terrain, config.robust_episodes, eval_seed, n_envs=config.eval_envs, **kwargs
-        )
-        variants, fit = {method.lstrip("_"): dict(returns=returns, lengths=lengths)}, {}
+        episodes = M.evaluate_episodes(policy, terrain, config.robust_episodes, eval_seed, n_envs=config.eval_envs, **kwargs)
+        variants, fit = {method.lstrip("_"): episodes}, {}
     else:
         learner, info = ensure_fit(config, env_id, method, config.robust_demos, seed)
         variants = evaluate_variants(learner, "robustness", terrain, config.robust_episodes, eval_seed, config, **kwargs)
@@ -141,7 +139,10 @@ def summarize_robustness(config: HarnessConfig) -> dict[str, Path]:
         ref, local = measured.get(c["env_id"], {}), on_terrain.get(c["terrain"], {})
         for variant, res in c["variants"].items():
             normalized = np.atleast_1d(demos.normalize_return(c["env_id"], res["returns"], "ignored"))
-            for i, (ret, length, norm) in enumerate(zip(res["returns"], res["lengths"], normalized, strict=True)):
+            n = len(res["returns"])  # cells made before falls and distances were recorded have nan there
+            falls, distances = res.get("falls", [math.nan] * n), res.get("distances", [math.nan] * n)
+            rows = zip(res["returns"], res["lengths"], normalized, falls, distances, strict=True)
+            for i, (ret, length, norm, fell, distance) in enumerate(rows):
                 nm, nt = _normalize(ret, ref), _normalize(ret, local)
                 records.append(
                     dict(
@@ -160,6 +161,8 @@ def summarize_robustness(config: HarnessConfig) -> dict[str, Path]:
                             "normalized": float(norm),
                             "normalized_measured": nm,
                             "normalized_terrain": nt,
+                            "fell": float(fell),
+                            "distance": distance,
                         },
                     )
                 )

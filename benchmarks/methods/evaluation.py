@@ -49,17 +49,32 @@ def evaluate_episodes(
         callback: Passed to ``evaluate_policy``: called after every counted step of every sub-env with its locals.
 
     Returns:
-        ``returns`` and ``lengths``, and for a task of :data:`sb3_rmbil.goal_tasks.GOAL_TASKS` ``successes``: whether
-        the env's own success flag is set at the episode's last step (in the order of ``returns``).
+        ``returns`` and ``lengths``; for a task of :data:`sb3_rmbil.goal_tasks.GOAL_TASKS` ``successes``: whether
+        the env's own success flag is set at the episode's last step; with ``ignore_termination`` ``falls``: whether
+        the env would have ended the episode at some step (a fall, for the MuJoCo walkers) and ``distances``: how far
+        ``info["x_position"]`` moved from the first step to the last (nan for an env without it). All in the order of
+        ``returns``.
     """
     successes: list[bool] = []
+    falls: list[bool] = []
+    distances: list[float] = []
     goal_task = env_id in goal_tasks.GOAL_TASKS
+    fallen: dict[int, bool] = {}  # per sub-env, over its current episode
+    start_x: dict[int, float] = {}
 
     def on_step(local: dict[str, Any], globals_: dict[str, Any]) -> None:
+        info, i = local["info"], local["i"]
+        if ignore_termination:
+            fallen[i] = fallen.get(i, False) or bool(info.get("termination_ignored", False))
+            start_x.setdefault(i, float(info.get("x_position", np.nan)))
         # evaluate_policy counts the episode right after this call exactly when the step ends it and the Monitor
         # wrapper has put its "episode" summary in the info dict.
-        if goal_task and local["done"] and "episode" in local["info"]:
-            successes.append(goal_tasks.is_success(env_id, local["info"]))
+        if local["done"] and "episode" in info:
+            if goal_task:
+                successes.append(goal_tasks.is_success(env_id, info))
+            if ignore_termination:
+                falls.append(fallen.pop(i))
+                distances.append(float(info.get("x_position", np.nan)) - start_x.pop(i))
         if callback is not None:
             callback(local, globals_)
 
@@ -88,6 +103,10 @@ def evaluate_episodes(
         if len(successes) != len(returns):
             raise RuntimeError(f"counted {len(successes)} successes for {len(returns)} episodes of {env_id}")
         out["successes"] = successes
+    if ignore_termination:
+        if len(falls) != len(returns):
+            raise RuntimeError(f"counted {len(falls)} falls for {len(returns)} episodes of {env_id}")
+        out.update(falls=falls, distances=distances)
     return out
 
 

@@ -94,6 +94,9 @@ def aggregate(cells: list[dict], records: list[dict], group: tuple[str, ...]) ->
                 norm_terrain_min=float(terrain.min()),
                 norm_terrain_max=float(terrain.max()),
             )
+        if "fell" in recs[0]:  # the robustness experiment: nan where a cell predates the record
+            row["no_fall"] = 1.0 - float(np.mean([r["fell"] for r in recs]))
+            row["distance_mean"] = float(np.mean([r["distance"] for r in recs]))
         costs = fits.get(key, [])
         for k in ("fit_seconds", "env_steps", "expert_queries", "checkpoint_eval_env_steps"):
             values = [f[k] for f in costs if k in f]
@@ -152,7 +155,10 @@ def robustness_markdown(rows: list[dict[str, Any]], measured: dict[str, dict[str
         "reference of the flat env (`sb3_rmbil.demos.normalize_return(..., 'ignored')`, measured with "
         "`terminate_when_unhealthy=False`, i.e. *without* the bonus once fallen); `norm. (measured ref)` uses the expert "
         f"and random policies measured here on the flat env under the learners' protocol ({refs}); "
-        "`norm. (terrain ref)` those measured on the same terrain (the plot's normalization). "
+        "`norm. (terrain ref)` those measured on the same terrain (the plot's normalization). `no fall` is the share "
+        "of episodes in which the env never signalled a termination (a fall), `distance (m)` the mean distance "
+        "`info['x_position']` moved from an episode's first step to its last (`-` in cells made before they were "
+        "recorded). "
         "`gail` is the best checkpoint, `gail[<budget>]` the checkpoint at that many training steps. "
         "Costs are those of the fits (means over seeds).\n\n"
     )
@@ -166,6 +172,8 @@ def robustness_markdown(rows: list[dict[str, Any]], measured: dict[str, dict[str
         ("max", lambda r: f"{r['norm_max']:.3f}"),
         ("norm. (measured ref)", lambda r: f"{r.get('norm_measured_mean', math.nan):.3f}"),
         ("norm. (terrain ref)", lambda r: f"{r.get('norm_terrain_mean', math.nan):.3f}"),
+        ("no fall", lambda r: _n(r.get("no_fall", math.nan), 2)),
+        ("distance (m)", lambda r: _n(r.get("distance_mean", math.nan), 1)),
         *_RETURN_AND_COST_COLUMNS,
     ]
     rows = sorted(

@@ -366,6 +366,31 @@ def test_success_is_the_env_flag_at_the_last_step() -> None:
     assert "successes" not in M.evaluate_episodes(experts.load("Pendulum-v1"), "Pendulum-v1", 1, 0)
 
 
+def test_falls_and_distance_are_recorded_when_termination_is_ignored() -> None:
+    """The robustness protocol's episodes run on after a fall: the fall is still recorded, with the distance walked."""
+    from sb3_rmbil import experts
+
+    kwargs = dict(ignore_termination=True, max_episode_steps=200, n_envs=2)
+    expert = M.evaluate_episodes(experts.load("Hopper-v4"), "Hopper-v4", 4, 0, **kwargs)
+    random = M.evaluate_episodes(M.random_policy("Hopper-v4", 0), "Hopper-v4", 4, 0, **kwargs)
+    assert expert["lengths"] == random["lengths"] == [200] * 4  # nobody's episode ended at the fall
+    assert expert["falls"] == [False] * 4 and random["falls"] == [True] * 4
+    assert min(expert["distances"]) > 3.0 > 1.5 > max(abs(d) for d in random["distances"])  # 3.3 m in 1.6 s
+    assert "falls" not in M.evaluate_episodes(experts.load("Hopper-v4"), "Hopper-v4", 1, 0)
+
+
+def test_robustness_rows_report_the_share_without_a_fall() -> None:
+    from benchmarks.reporting.tables import aggregate, robustness_markdown
+
+    base = dict(env_id="Hopper-v4", terrain="Hopper-v4", method="bc", variant="bc", normalized=0.5, **{"return": 1.0})
+    records = [dict(base, seed=s, fell=f, distance=d) for s, f, d in ((0, 1.0, 2.0), (0, 0.0, 4.0), (1, 0.0, 6.0))]
+    cells_ = [dict(env_id="Hopper-v4", terrain="Hopper-v4", method="bc", variants={"bc": {}}, fit={})]
+    (row,) = aggregate(cells_, records, group=("env_id", "terrain", "variant"))
+    assert row["no_fall"] == pytest.approx(2 / 3) and row["distance_mean"] == pytest.approx(4.0)
+    table = robustness_markdown([row], {})
+    assert "| no fall | distance (m) |" in table and "| 0.67 | 4.0 |" in table
+
+
 @pytest.mark.parametrize(
     "argv", [["--methods", "bc,gail"], ["--methods", "rmbil", "--experiment", "dynamics"]], ids=["gail", "dynamics"]
 )
