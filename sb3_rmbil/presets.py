@@ -88,6 +88,11 @@ class RMBILConfig:
             paper; 0 turns it off.
         dynamics_weight_decay: Decoupled weight decay (AdamW) of ``f_theta``, a regularizer of the dynamics.
         generator_weight_decay: Decoupled weight decay (AdamW) of the CVAE, a regularizer of the references.
+        generator_action_consistency: Weight of an optional term ``||pi_phi(K_n (x_r - x), x) - u_e||^2`` in the
+            CVAE's loss, with ``x_r`` its deterministic reference (``z = 0``, what the policy tracks) and the trained
+            controller frozen: the deployed policy's actions on the expert's states are pulled toward the expert's,
+            as BC's are, while the policy keeps its reference-and-tracking structure. Beyond the paper; 0 turns it
+            off.
         generator_members: CVAEs trained together on the same batches, each from its own initial weights with its
             own loss; the policy tracks the mean of their references (:class:`~sb3_rmbil.generator.CVAEEnsemble`).
             Beyond the paper: one CVAE's training noise alone can make or break a fit. 1 (the paper) trains one.
@@ -145,6 +150,7 @@ class RMBILConfig:
     generator_noise: float = 0.0
     dynamics_weight_decay: float = 0.0
     generator_weight_decay: float = 0.0
+    generator_action_consistency: float = 0.0
     generator_members: int = 1
     horizon_curriculum: int = 0
     windows_per_epoch: int | None = None
@@ -192,7 +198,7 @@ _RANGES: tuple[tuple[tuple[str, ...], float, bool], ...] = (
     (("dynamics_epochs", "controller_epochs", "robust_epochs", "generator_epochs", "horizon_curriculum"), 0, False),
     (("dynamics_tol", "controller_tol", "robust_tol", "generator_tol", "kl_weight"), 0, False),
     (("action_consistency", "generator_noise", "dynamics_weight_decay", "patience", "min_improvement"), 0, False),
-    (("generator_weight_decay",), 0, False),
+    (("generator_weight_decay", "generator_action_consistency"), 0, False),
 )
 
 #: What a value of each annotated type must be, for messages, with an example.

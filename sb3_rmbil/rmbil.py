@@ -389,6 +389,8 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
                     condition.shape, generator=self._torch_gen, device=self.device
                 )
             loss, _, _ = self.generator.loss(data.states[batch + 1], condition, cfg.kl_weight)
+            if cfg.generator_action_consistency > 0:
+                loss = loss + cfg.generator_action_consistency * self._policy_action_mse(batch)
             return loss
 
         phase = Phase(
@@ -403,7 +405,20 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
             weight_decay=cfg.generator_weight_decay,
             validation=self._validation(reference_error, pairs=True),
         )
-        return self._run(phase, progress_bar)
+        with frozen([self.controller]):
+            return self._run(phase, progress_bar)
+
+    def _policy_action_mse(self, batch: torch.Tensor) -> torch.Tensor:
+        """Mean squared error (normalized units) of the deployed policy's actions on the expert's states ``batch``
+        against the expert's: the controller at its training gain tracking the deterministic reference, clamped to
+        the actuators' limits as the policy is (``generator_action_consistency``)."""
+        data = self._require_data()
+        x = data.states[batch]
+        u = self.controller.track(x, self.generator.reference(x, deterministic=True), self.config.gain)
+        bounds = self._action_bounds()
+        if bounds is not None:
+            u = torch.maximum(torch.minimum(u, bounds[1]), bounds[0])
+        return torch.mean((u - data.actions[batch]) ** 2)
 
     def _goal_exempt(self, std: float) -> float | torch.Tensor:
         """A noise standard deviation on the normalized state: ``std`` itself, or for a goal-conditioned model ``std``

@@ -327,6 +327,22 @@ def test_generator_weight_decay_shrinks_the_cvae_only(demos) -> None:
         RMBIL(demos, **{**FAST, "generator_weight_decay": -1.0})
 
 
+def test_generator_action_consistency_pulls_the_policy_toward_the_expert_actions(demos) -> None:
+    errors = {}
+    for weight in (0.0, 10.0):
+        model = RMBIL(demos, rng=np.random.default_rng(3), **{**FAST, "generator_action_consistency": weight})
+        model.train_dynamics(progress_bar=False)
+        model.train_controller(progress_bar=False)
+        controller_before = [p.clone() for p in model.controller.parameters()]
+        model.train_generator(10, progress_bar=False)
+        assert all(torch.equal(a, b) for a, b in zip(controller_before, model.controller.parameters(), strict=True))
+        with torch.no_grad():
+            errors[weight] = float(model._policy_action_mse(model._require_data().pairs))
+    assert errors[10.0] < 0.7 * errors[0.0]
+    with pytest.raises(ValueError, match="generator_action_consistency"):
+        RMBIL(demos, **{**FAST, "generator_action_consistency": -1.0})
+
+
 def test_generator_members_train_an_ensemble_of_cvaes_that_save_and_load(demos, tmp_path) -> None:
     model = RMBIL(demos, rng=np.random.default_rng(3), **{**FAST, "generator_members": 3})
     members = model.generator.members
