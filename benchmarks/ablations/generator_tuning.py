@@ -45,14 +45,21 @@ HELDOUT_DEMOS = 30
 
 
 def base_model(
-    out: Path, env_id: str, n_demos: int, seed: int, demos: list[types.Trajectory], settings: dict[str, Any]
+    out: Path,
+    env_id: str,
+    n_demos: int,
+    seed: int,
+    demos: list[types.Trajectory],
+    settings: dict[str, Any],
+    demo_kind: str = "stochastic",
 ) -> tuple[RMBIL, float]:
     """The seed's RMBIL fit with the learner ``settings`` (trained once, then loaded) and its fit seconds.
 
     Raises:
         ValueError: If the stored fit was made with other settings.
     """
-    path = out / "fits" / env_id / f"n{n_demos}_s{seed}" / "rmbil.zip"
+    suffix = "" if demo_kind == "stochastic" else f"_{demo_kind}"
+    path = out / "fits" / env_id / f"n{n_demos}_s{seed}{suffix}" / "rmbil.zip"
     info = path.with_name("fit.json")
     if path.exists():
         stored = json.loads(info.read_text())
@@ -109,20 +116,23 @@ def run_cell(
     seed: int,
     episodes: int,
     base_settings: dict[str, Any],
+    demo_kind: str = "stochastic",
 ) -> dict:
-    """Trains and rates one variant's CVAE on the seed's base fit; returns the cell's record."""
-    pool = n_shipped(env_id)
+    """Trains and rates one variant's CVAE on the seed's base fit (on the shipped demonstrations of
+    ``demo_kind``); returns the cell's record."""
+    pool = n_shipped(env_id, demo_kind)
     indices = demo_indices(n_demos, seed, pool)
-    demos = load_demos(env_id, indices)
-    base, base_seconds = base_model(out, env_id, n_demos, seed, demos, base_settings)
+    demos = load_demos(env_id, indices, demo_kind)
+    base, base_seconds = base_model(out, env_id, n_demos, seed, demos, base_settings, demo_kind)
     model = with_fresh_generator(base, overrides, seed)
     phase = model.train_generator(progress_bar=False)
-    held = load_demos(env_id, [i for i in range(pool) if i not in indices][:HELDOUT_DEMOS])
+    held = load_demos(env_id, [i for i in range(pool) if i not in indices][:HELDOUT_DEMOS], demo_kind)
     return dict(
         env_id=env_id,
         overrides=overrides,
         n_demos=n_demos,
         seed=seed,
+        demo_kind=demo_kind,
         base_settings=base_settings,
         base_fit_seconds=base_seconds,
         generator=dict(epochs=phase.epochs, status=phase.status, seconds=phase.seconds, loss=phase.loss),
@@ -145,7 +155,7 @@ def main(argv: list[str] | None = None) -> None:
     write_cells(
         parser,
         args,
-        lambda seed: run_cell(args.out, args.env, overrides, args.demos, seed, args.episodes, base_settings),
+        lambda seed: run_cell(args.out, args.env, overrides, args.demos, seed, args.episodes, base_settings, args.demo_kind),
     )
 
 

@@ -61,28 +61,38 @@ def rate(policy: Any, env_id: str, episodes: int, seed: int) -> dict[str, Any]:
     return rated
 
 
-def run_cell(env_id: str, method: str, settings: dict[str, Any], n_demos: int, seed: int, episodes: int) -> dict:
-    """Fits and rates one cell; returns its record."""
-    indices = demo_indices(n_demos, seed, n_shipped(env_id))
+def run_cell(
+    env_id: str,
+    method: str,
+    settings: dict[str, Any],
+    n_demos: int,
+    seed: int,
+    episodes: int,
+    demo_kind: str = "stochastic",
+) -> dict:
+    """Fits and rates one cell on the shipped demonstrations of ``demo_kind``; returns its record."""
+    indices = demo_indices(n_demos, seed, n_shipped(env_id, demo_kind))
     learner = M.make_learner(method, **settings)
-    info = learner.fit(load_demos(env_id, indices), env_id, seed, progress_bar=False)
+    info = learner.fit(load_demos(env_id, indices, demo_kind), env_id, seed, progress_bar=False)
     return dict(
         env_id=env_id,
         method=method,
         settings=settings,
         n_demos=n_demos,
         seed=seed,
+        demo_kind=demo_kind,
         fit_seconds=info["fit_seconds"],
         **rate(learner.policy, env_id, episodes, seed),
     )
 
 
 def tuning_parser(description: str, out: Path, seeds: str) -> argparse.ArgumentParser:
-    """The options of every tuning-cell script: ``--env``, ``--demos``, ``--seeds``, ``--set``, ``--name``,
-    ``--episodes`` and ``--out`` (default ``out``)."""
+    """The options of every tuning-cell script: ``--env``, ``--demos``, ``--demo-kind``, ``--seeds``, ``--set``,
+    ``--name``, ``--episodes`` and ``--out`` (default ``out``)."""
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--env", required=True)
     parser.add_argument("--demos", type=int, default=20)
+    parser.add_argument("--demo-kind", default="stochastic", help="which shipped demonstrations: stochastic or deterministic")
     parser.add_argument("--seeds", default=seeds, help="comma-separated training seeds (>= 100)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--name", required=True, help="name of the variant (its folder)")
@@ -92,14 +102,16 @@ def tuning_parser(description: str, out: Path, seeds: str) -> argparse.ArgumentP
 
 
 def write_cells(parser: argparse.ArgumentParser, args: argparse.Namespace, make_record: Callable[[int], dict]) -> None:
-    """Writes the cell ``<out>/<env>/<name>/n<N>_s<seed>.json`` of every tuning seed of ``args.seeds`` with
-    ``make_record(seed)``, once: a finished cell is skipped. Exits through ``parser`` for a seed below 100."""
+    """Writes the cell ``<out>/<env>/<name>/n<N>_s<seed>.json`` (``n<N>_s<seed>_deterministic.json`` on
+    deterministic demonstrations) of every tuning seed of ``args.seeds`` with ``make_record(seed)``, once: a
+    finished cell is skipped. Exits through ``parser`` for a seed below 100."""
     seeds = [int(s) for s in args.seeds.split(",")]
     if min(seeds) < TUNING_SEEDS_FROM:
         parser.error(f"tuning seeds start at {TUNING_SEEDS_FROM}; harness runs train with 0, 1, 2, ...")
     torch.set_num_threads(1)
     for seed in seeds:
-        path = args.out / args.env / args.name / f"n{args.demos}_s{seed}.json"
+        kind = "" if args.demo_kind == "stochastic" else f"_{args.demo_kind}"
+        path = args.out / args.env / args.name / f"n{args.demos}_s{seed}{kind}.json"
         if path.exists():
             continue
         record = make_record(seed)
@@ -117,7 +129,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--method", default="rmbil")
     args = parser.parse_args(argv)
     settings = learner_settings(args.method, args.set)
-    write_cells(parser, args, lambda seed: run_cell(args.env, args.method, settings, args.demos, seed, args.episodes))
+    write_cells(
+        parser,
+        args,
+        lambda seed: run_cell(args.env, args.method, settings, args.demos, seed, args.episodes, args.demo_kind),
+    )
 
 
 if __name__ == "__main__":

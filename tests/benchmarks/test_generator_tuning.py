@@ -49,3 +49,14 @@ def test_a_fresh_generator_is_seeded_and_keeps_the_step_scale(tmp_path: Path) ->
     for p, q in zip(a.generator.parameters(), b.generator.parameters(), strict=True):
         assert torch.equal(p, q)
     assert torch.all(a.generator.step_scale == 0.5) and b.config.generator_weight_decay == 1.0
+
+
+def test_deterministic_demonstrations_get_their_own_base_fit_and_cell(tmp_path: Path) -> None:
+    common = ["--env", "Pendulum-v1", "--demos", "2", "--seeds", "100", "--episodes", "1", "--out", str(tmp_path)]
+    for kind in ("stochastic", "deterministic"):
+        generator_tuning.main([*common, *BASE, "--name", "plain", "--demo-kind", kind])
+    stochastic = json.loads((tmp_path / "Pendulum-v1" / "plain" / "n2_s100.json").read_text())
+    deterministic = json.loads((tmp_path / "Pendulum-v1" / "plain" / "n2_s100_deterministic.json").read_text())
+    assert stochastic["demo_kind"] == "stochastic" and deterministic["demo_kind"] == "deterministic"
+    assert sorted(p.parent.name for p in (tmp_path / "fits").rglob("rmbil.zip")) == ["n2_s100", "n2_s100_deterministic"]
+    assert stochastic["reference_mse"] != deterministic["reference_mse"]
