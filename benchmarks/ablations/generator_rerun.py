@@ -95,13 +95,13 @@ def to_markdown(result: dict[str, Any]) -> str:
         "",
         f"`variant`: {json.dumps(result['overrides'])}. `control`: a fresh CVAE with the fit's own settings, from the "
         f"same initial weights and batches. Metric: {metric.replace('_', ' ')} (the harness column: normalized return "
-        "of the cell's own fit).",
+        "of the cell's own fit and CVAE at its training gain).",
         "",
         "| seed | harness | control | variant |",
         "|---|---|---|---|",
     ]
     for r in rows:
-        harness = ", ".join(f"{v:.3f}" for v in r["harness"].values()) or "-"
+        harness = f"{next(iter(r['harness'].values())):.3f}" if r["harness"] else "-"  # the cell at its training gain
         lines.append(f"| {r['seed']} | {harness} | {r['control'][metric]:.3f} | {r['variant'][metric]:.3f} |")
     if rows:
         means = [np.mean([r[k][metric] for r in rows]) for k in ("control", "variant")]
