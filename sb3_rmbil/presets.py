@@ -292,7 +292,15 @@ _RK4: dict[str, Any] = dict(
 )
 
 #: The ``"default"`` preset (see :data:`PRESETS`).
-_DEFAULT: dict[str, Any] = dict(_RK4, solver="euler", tol_unit="step", dynamics_tol=0.01, controller_tol=0.01, robust_tol=0.01)
+_DEFAULT: dict[str, Any] = dict(
+    _RK4,
+    solver="euler",
+    tol_unit="step",
+    dynamics_tol=0.01,
+    controller_tol=0.01,
+    robust_tol=0.01,
+    generator_action_consistency=1.0,
+)
 
 #: Named presets: each is a set of overrides of :class:`RMBILConfig`'s defaults.
 PRESETS: Registry[dict[str, Any]] = Registry(
@@ -332,7 +340,10 @@ PRESETS: Registry[dict[str, Any]] = Registry(
         # (the Neural ODE's multi-step error equals RK4's there, at a quarter of the cost), and its phases stop at 1 %
         # of a demonstrated step's variance. Every demonstration is trained on whole: holding out the last tenth of
         # each (validation_fraction=0.1, best-epoch restore) made 3 of 6 Hopper fits fail where none of those seeds
-        # fails without it (benchmarks/results/hopper_fast_noval).
+        # fails without it (benchmarks/results/hopper_fast_noval). Since issue #15 the CVAE's loss also pulls the
+        # deployed policy's actions toward the expert's (generator_action_consistency=1; docs/results.md, "The policy's
+        # actions in the CVAE's loss"): on the same Neural ODEs and controllers it lifted Hopper and Walker2d fits
+        # and the deterministic swing-up. Runs of benchmarks/results made before that change have 0 in their records.
         "default": dict(_DEFAULT),
         # The default before issue #14: RK4, absolute tolerances (no Hopper phase reaches 1e-4), about twice the cost. The
         # runs of benchmarks/results made before that change used it under the name "default".
