@@ -41,3 +41,12 @@ def write_result(stem: Path, result: dict[str, Any], table: str) -> None:
     stem.with_suffix(".json").write_text(json.dumps(result, indent=1))
     stem.with_suffix(".md").write_text(table)
     print(table)
+
+
+def stored_fits(run: Path, env_id: str, n_demos: int) -> dict[int, Path]:
+    """Training seed -> folder of the run's finished ``rmbil`` fit with ``n_demos`` demonstrations."""
+    root = run / "fits" / env_tag(env_id) / "rmbil"
+    found = {int(d.name.split("_s")[1]): d for d in root.glob(f"n{n_demos}_s*") if (d / "rmbil.zip").exists()}
+    if not found:
+        raise SystemExit(f"{root} holds no finished fit with {n_demos} demonstrations (n{n_demos}_s<seed>/rmbil.zip).")
+    return dict(sorted(found.items()))

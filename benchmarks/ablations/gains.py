@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from benchmarks import methods as M
-from benchmarks.ablations import harness_returns, refuse_existing, write_result
+from benchmarks.ablations import harness_returns, refuse_existing, stored_fits, write_result
 from benchmarks.experiments.robustness import terrains_for
 from benchmarks.harness.config import HarnessConfig
 from benchmarks.harness.storage import env_tag
@@ -35,15 +35,6 @@ from sb3_rmbil import demos
 from sb3_rmbil.policies import OUTER_LOOPS
 
 _DEFAULTS = HarnessConfig.__dataclass_fields__
-
-
-def _fits(run: Path, env_id: str, n_demos: int) -> dict[int, Path]:
-    """Training seed -> folder of the run's finished ``rmbil`` fit with ``n_demos`` demonstrations."""
-    root = run / "fits" / env_tag(env_id) / "rmbil"
-    found = {int(d.name.split("_s")[1]): d for d in root.glob(f"n{n_demos}_s*") if (d / "rmbil.zip").exists()}
-    if not found:
-        raise SystemExit(f"{root} holds no finished fit with {n_demos} demonstrations (n{n_demos}_s<seed>/rmbil.zip).")
-    return dict(sorted(found.items()))
 
 
 def _rate(policy: Any, env_id: str, flat_env: str, episodes: int, seed: int, steps: int | None) -> dict[str, float]:
@@ -77,7 +68,7 @@ def study(
     settings.pop("config", None)
     envs = terrains_for(env_id) if terrains else [env_id]
     rows = []
-    for seed, folder in _fits(run, env_id, n_demos).items():
+    for seed, folder in stored_fits(run, env_id, n_demos).items():
         learner = M.METHODS["rmbil"].load(folder, env_id, settings)
         policy = learner.model.policy
         try:

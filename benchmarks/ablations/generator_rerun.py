@@ -33,8 +33,7 @@ import numpy as np
 import torch
 
 from benchmarks import methods as M
-from benchmarks.ablations import harness_returns, refuse_existing, write_result
-from benchmarks.ablations.gains import _fits
+from benchmarks.ablations import harness_returns, refuse_existing, stored_fits, write_result
 from benchmarks.ablations.generator_tuning import with_fresh_generator
 from benchmarks.ablations.goal_tuning import learner_settings
 from benchmarks.harness.cells import load_demos
@@ -66,7 +65,7 @@ def study(run: Path, env_id: str, n_demos: int, overrides: dict[str, Any], seeds
     config = json.loads((run / "run.json").read_text())
     kind = config.get("demo_kind", "stochastic")
     rows = []
-    for seed, folder in _fits(run, env_id, n_demos).items():
+    for seed, folder in stored_fits(run, env_id, n_demos).items():
         if seeds is not None and seed not in seeds:
             continue
         fit = json.loads((folder / "fit.json").read_text())
