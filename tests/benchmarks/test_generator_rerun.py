@@ -18,22 +18,9 @@ def tiny_run(tmp_path_factory) -> Path:
 
 
 def test_control_and_variant_share_the_fit_and_differ_by_the_setting(tiny_run: Path, tmp_path: Path) -> None:
-    generator_rerun.main(
-        [
-            "--run",
-            str(tiny_run),
-            "--env",
-            "Hopper-v4",
-            "--demos",
-            "1",
-            "--set",
-            "generator_action_consistency=10",
-            "--name",
-            "gac",
-            "--out",
-            str(tmp_path),
-        ]
-    )
+    argv = ["--run", str(tiny_run), "--env", "Hopper-v4", "--demos", "1", "--out", str(tmp_path)]
+    argv += ["--set", "generator_action_consistency=10", "--name", "gac"]
+    generator_rerun.main(argv)
     row = json.loads((tmp_path / "generator_rerun_Hopper-v4_n1_gac.json").read_text())["rows"][0]
     assert row["seed"] == 0 and set(row["harness"]) == {"rmbil"}
     assert row["control"]["normalized"] != row["variant"]["normalized"]
@@ -41,22 +28,7 @@ def test_control_and_variant_share_the_fit_and_differ_by_the_setting(tiny_run: P
     assert again["control"]["normalized"] == again["variant"]["normalized"] == row["control"]["normalized"]
     assert "| mean |" in (tmp_path / "generator_rerun_Hopper-v4_n1_gac.md").read_text()
     with pytest.raises(SystemExit, match="exists"):
-        generator_rerun.main(
-            [
-                "--run",
-                str(tiny_run),
-                "--env",
-                "Hopper-v4",
-                "--demos",
-                "1",
-                "--set",
-                "generator_action_consistency=10",
-                "--name",
-                "gac",
-                "--out",
-                str(tmp_path),
-            ]
-        )
+        generator_rerun.main(argv)
     with pytest.raises(SystemExit):
         generator_rerun.main(["--run", str(tiny_run), "--env", "Hopper-v4", "--demos", "1", "--name", "none"])
 
