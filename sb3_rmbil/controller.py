@@ -69,6 +69,13 @@ def implied_action_mse(
     return torch.mean((controller.track(x, x_next, gain) - u) ** 2)
 
 
+def clamp_actions(u: torch.Tensor, action_bounds: tuple[torch.Tensor, torch.Tensor] | None) -> torch.Tensor:
+    """``u`` clamped to normalized ``(low, high)``, as the real actuators clamp it; ``u`` itself without bounds."""
+    if action_bounds is None:
+        return u
+    return torch.maximum(torch.minimum(u, action_bounds[1]), action_bounds[0])
+
+
 def closed_loop_rollout(
     dynamics: ActuatedNeuralODE,
     controller: NDIController,
@@ -105,9 +112,7 @@ def closed_loop_rollout(
         seen = x if noise is None else noise(x, k)
         if noise is not None and noise.target == "state":
             x = seen
-        u = controller.track(seen, references[:, k], gain)
-        if action_bounds is not None:
-            u = torch.maximum(torch.minimum(u, action_bounds[1]), action_bounds[0])
+        u = clamp_actions(controller.track(seen, references[:, k], gain), action_bounds)
         x = dynamics.step(x, u, dt)
         states.append(x)
         actions.append(u)

@@ -31,7 +31,7 @@ from imitation.util import logger as imit_logger
 from stable_baselines3.common.utils import get_device
 
 from sb3_rmbil import goals
-from sb3_rmbil.controller import NDIController, closed_loop_rollout, implied_action_mse
+from sb3_rmbil.controller import NDIController, clamp_actions, closed_loop_rollout, implied_action_mse
 from sb3_rmbil.dataset import (
     EXCITATION_WARNING,
     UnidentifiableActionWarning,
@@ -381,6 +381,7 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
             return torch.mean((ref - self._val.states[batch + 1]) ** 2)
 
         noise_scale = self._goal_exempt(cfg.generator_noise)
+        bounds = self._action_bounds()
 
         def loss_fn(batch: torch.Tensor) -> torch.Tensor:
             condition = data.states[batch]
@@ -390,7 +391,7 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
                 )
             loss, _, _ = self.generator.loss(data.states[batch + 1], condition, cfg.kl_weight)
             if cfg.generator_action_consistency > 0:
-                loss = loss + cfg.generator_action_consistency * self._policy_action_mse(batch)
+                loss = loss + cfg.generator_action_consistency * self._policy_action_mse(batch, bounds)
             return loss
 
         phase = Phase(
@@ -408,17 +409,15 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
         with frozen([self.controller]):
             return self._run(phase, progress_bar)
 
-    def _policy_action_mse(self, batch: torch.Tensor) -> torch.Tensor:
+    def _policy_action_mse(self, batch: torch.Tensor, bounds: tuple[torch.Tensor, torch.Tensor] | None) -> torch.Tensor:
         """Mean squared error (normalized units) of the deployed policy's actions on the expert's states ``batch``
         against the expert's: the controller at its training gain tracking the deterministic reference, clamped to
-        the actuators' limits as the policy is (``generator_action_consistency``)."""
+        the normalized actuator ``bounds`` (:meth:`_action_bounds`) as the policy is
+        (``generator_action_consistency``)."""
         data = self._require_data()
         x = data.states[batch]
         u = self.controller.track(x, self.generator.reference(x, deterministic=True), self.config.gain)
-        bounds = self._action_bounds()
-        if bounds is not None:
-            u = torch.maximum(torch.minimum(u, bounds[1]), bounds[0])
-        return torch.mean((u - data.actions[batch]) ** 2)
+        return torch.mean((clamp_actions(u, bounds) - data.actions[batch]) ** 2)
 
     def _goal_exempt(self, std: float) -> float | torch.Tensor:
         """A noise standard deviation on the normalized state: ``std`` itself, or for a goal-conditioned model ``std``
