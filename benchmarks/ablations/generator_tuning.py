@@ -34,7 +34,7 @@ import torch
 from imitation.data import types
 
 from benchmarks import methods as M
-from benchmarks.ablations.goal_tuning import learner_settings, rate, tuning_parser, write_cells
+from benchmarks.ablations.goal_tuning import kind_suffix, learner_settings, rate, tuning_parser, write_cells
 from benchmarks.harness.cells import demo_indices, load_demos, n_shipped
 from benchmarks.methods.policies import flat_part
 from sb3_rmbil import RMBIL, goals
@@ -58,8 +58,7 @@ def base_model(
     Raises:
         ValueError: If the stored fit was made with other settings.
     """
-    suffix = "" if demo_kind == "stochastic" else f"_{demo_kind}"
-    path = out / "fits" / env_id / f"n{n_demos}_s{seed}{suffix}" / "rmbil.zip"
+    path = out / "fits" / env_id / f"n{n_demos}_s{seed}{kind_suffix(demo_kind)}" / "rmbil.zip"
     info = path.with_name("fit.json")
     if path.exists():
         stored = json.loads(info.read_text())

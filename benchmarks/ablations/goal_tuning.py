@@ -28,6 +28,7 @@ from benchmarks import methods as M
 from benchmarks.harness.cells import demo_indices, load_demos, n_shipped
 from benchmarks.run import apply_overrides
 from benchmarks.seeds import TUNE_EVAL_SEED, TUNING_SEEDS_FROM, eval_seed
+from sb3_rmbil import demos
 
 #: Settings of every learner as the goal runs of ``benchmarks/results/goal_harness`` use them.
 GOAL_RUN_SETTINGS: dict[str, dict[str, Any]] = {"rmbil": dict(n_members=1, eval_gains=[0.1]), "mbil": dict(n_members=1)}
@@ -86,13 +87,19 @@ def run_cell(
     )
 
 
+def kind_suffix(demo_kind: str) -> str:
+    """What a tuning cell's or base fit's name gets for ``demo_kind``: nothing for the stochastic default, else
+    ``_<kind>`` (``n10_s100_deterministic``)."""
+    return "" if demo_kind == "stochastic" else f"_{demo_kind}"
+
+
 def tuning_parser(description: str, out: Path, seeds: str) -> argparse.ArgumentParser:
     """The options of every tuning-cell script: ``--env``, ``--demos``, ``--demo-kind``, ``--seeds``, ``--set``,
     ``--name``, ``--episodes`` and ``--out`` (default ``out``)."""
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--env", required=True)
     parser.add_argument("--demos", type=int, default=20)
-    parser.add_argument("--demo-kind", default="stochastic", help="which shipped demonstrations: stochastic or deterministic")
+    parser.add_argument("--demo-kind", default="stochastic", choices=list(demos.KINDS), help="which shipped demonstrations")
     parser.add_argument("--seeds", default=seeds, help="comma-separated training seeds (>= 100)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--name", required=True, help="name of the variant (its folder)")
@@ -110,8 +117,7 @@ def write_cells(parser: argparse.ArgumentParser, args: argparse.Namespace, make_
         parser.error(f"tuning seeds start at {TUNING_SEEDS_FROM}; harness runs train with 0, 1, 2, ...")
     torch.set_num_threads(1)
     for seed in seeds:
-        kind = "" if args.demo_kind == "stochastic" else f"_{args.demo_kind}"
-        path = args.out / args.env / args.name / f"n{args.demos}_s{seed}{kind}.json"
+        path = args.out / args.env / args.name / f"n{args.demos}_s{seed}{kind_suffix(args.demo_kind)}.json"
         if path.exists():
             continue
         record = make_record(seed)

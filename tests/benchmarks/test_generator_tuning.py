@@ -60,3 +60,5 @@ def test_deterministic_demonstrations_get_their_own_base_fit_and_cell(tmp_path: 
     assert stochastic["demo_kind"] == "stochastic" and deterministic["demo_kind"] == "deterministic"
     assert sorted(p.parent.name for p in (tmp_path / "fits").rglob("rmbil.zip")) == ["n2_s100", "n2_s100_deterministic"]
     assert stochastic["reference_mse"] != deterministic["reference_mse"]
+    with pytest.raises(SystemExit):  # refused before any fit
+        generator_tuning.main([*common, *BASE, "--name", "plain", "--demo-kind", "noisy"])
