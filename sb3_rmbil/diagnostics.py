@@ -29,7 +29,7 @@ import numpy as np
 import torch
 from imitation.data import types
 
-from sb3_rmbil.controller import implied_action_mse
+from sb3_rmbil.controller import clamp_actions, implied_action_mse
 from sb3_rmbil.dataset import validate_demonstrations
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -212,7 +212,7 @@ def model_rollout(
     for _ in range(steps):
         u = model.controller.track(x, model.generator.reference(x, deterministic=True), gain)
         if torch.all(torch.isfinite(low)) and torch.all(torch.isfinite(high)):
-            u = torch.maximum(torch.minimum(u, high), low)
+            u = clamp_actions(u, (low, high))
         x = model.dynamics.step(x, u, model.sample_period)
         path.append(x)
     rollout = torch.stack(path, dim=1)  # (starts, steps, state_dim)

@@ -28,6 +28,7 @@ from imitation.util import logger as imit_logger
 from stable_baselines3.common.utils import get_device
 from torch import nn
 
+from sb3_rmbil.controller import clamp_actions
 from sb3_rmbil.policies import FiniteObservationPolicy, RMBILPolicy
 from sb3_rmbil.presets import RMBILConfig
 from sb3_rmbil.rmbil import RMBIL
@@ -121,7 +122,7 @@ class RMBILEnsemblePolicy(FiniteObservationPolicy):
 
     def _mean(self, actions: torch.Tensor) -> torch.Tensor:
         if self._clip:
-            actions = torch.maximum(torch.minimum(actions, self._high), self._low)
+            actions = clamp_actions(actions, (self._low, self._high))
         return actions.mean(dim=0)
 
     def _predict(self, observation: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
