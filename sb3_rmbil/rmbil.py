@@ -199,7 +199,7 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
             warnings.warn(
                 f"Only {self.action_excitation:.2%} of the demonstrated actions' variance is not explained by their "
                 "states: the actions are almost a function of the state, so the Neural ODE cannot tell what an action "
-                "does: the policy then rests on its action terms (action_consistency, generator_action_consistency; "
+                "does. The policy then rests on its action terms (action_consistency, generator_action_consistency; "
                 "keep them above 0), not on tracking through the model. Demonstrations with exploration noise (the "
                 "expert's stochastic actions) make the action's effect identifiable.",
                 UnidentifiableActionWarning,
