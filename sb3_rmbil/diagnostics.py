@@ -205,14 +205,12 @@ def model_rollout(
         [norm(torch.as_tensor(np.asarray(t.obs, np.float32), device=model.device)) for t in (support or trajectories)]
     )
     x = torch.stack([s[0] for s in states[:max_starts]])
-    low = model.act_normalizer(torch.as_tensor(model.action_space.low, device=model.device))
-    high = model.act_normalizer(torch.as_tensor(model.action_space.high, device=model.device))
+    bounds = model.normalized_action_bounds()
     gain = torch.as_tensor(np.asarray(model.policy.gain, np.float32), device=model.device)
     path = []
     for _ in range(steps):
         u = model.controller.track(x, model.generator.reference(x, deterministic=True), gain)
-        if torch.all(torch.isfinite(low)) and torch.all(torch.isfinite(high)):
-            u = clamp_actions(u, (low, high))
+        u = clamp_actions(u, bounds)
         x = model.dynamics.step(x, u, model.sample_period)
         path.append(x)
     rollout = torch.stack(path, dim=1)  # (starts, steps, state_dim)

@@ -252,7 +252,9 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
             raise RuntimeError("No demonstrations: call set_demonstrations() or pass them to RMBIL(...) first.")
         return self._data
 
-    def _action_bounds(self) -> tuple[torch.Tensor, torch.Tensor] | None:
+    def normalized_action_bounds(self) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """The action space's ``(low, high)`` in the normalized units the networks act in, or None when a bound is
+        infinite (then nothing is clamped)."""
         low = torch.as_tensor(self.action_space.low, device=self.device)
         high = torch.as_tensor(self.action_space.high, device=self.device)
         if not (torch.all(torch.isfinite(low)) and torch.all(torch.isfinite(high))):
@@ -282,7 +284,7 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
             cfg.gain,
             self.sample_period,
             noise=noise,
-            action_bounds=self._action_bounds(),
+            action_bounds=self.normalized_action_bounds(),
         )
         loss = torch.mean((pred - states[:, 1:]) ** 2)
         if cfg.action_consistency > 0:
@@ -382,7 +384,7 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
             return torch.mean((ref - self._val.states[batch + 1]) ** 2)
 
         noise_scale = self._goal_exempt(cfg.generator_noise)
-        bounds = self._action_bounds()
+        bounds = self.normalized_action_bounds()
 
         def loss_fn(batch: torch.Tensor) -> torch.Tensor:
             condition = data.states[batch]
@@ -413,7 +415,7 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
     def _policy_action_mse(self, batch: torch.Tensor, bounds: tuple[torch.Tensor, torch.Tensor] | None) -> torch.Tensor:
         """Mean squared error (normalized units) of the deployed policy's actions on the expert's states ``batch``
         against the expert's: the controller at its training gain tracking the deterministic reference, clamped to
-        the normalized actuator ``bounds`` (:meth:`_action_bounds`) as the policy is
+        the normalized actuator ``bounds`` (:meth:`normalized_action_bounds`) as the policy is
         (``generator_action_consistency``)."""
         data = self._require_data()
         x = data.states[batch]

@@ -337,7 +337,7 @@ def test_generator_action_consistency_pulls_the_policy_toward_the_expert_actions
         model.train_generator(10, progress_bar=False)
         assert all(torch.equal(a, b) for a, b in zip(controller_before, model.controller.parameters(), strict=True))
         with torch.no_grad():
-            errors[weight] = float(model._policy_action_mse(model._require_data().pairs, model._action_bounds()))
+            errors[weight] = float(model._policy_action_mse(model._require_data().pairs, model.normalized_action_bounds()))
     assert errors[10.0] < 0.7 * errors[0.0]
     with pytest.raises(ValueError, match="generator_action_consistency"):
         RMBIL(demos, **{**FAST, "generator_action_consistency": -1.0})
