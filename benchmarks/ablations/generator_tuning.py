@@ -11,8 +11,9 @@ settings of the goal runs, :data:`benchmarks.ablations.goal_tuning.GOAL_RUN_SETT
 harness would pick for that seed (``--base-set`` items change its settings) and keeps it
 (``<out>/fits/<env>/n<N>_s<seed>/rmbil.zip``, not committed). Every variant then loads it and trains a fresh CVAE,
 initialized with the seed, with the base's settings and its ``--set`` items (fields of
-:class:`~sb3_rmbil.presets.RMBILConfig`); so all variants of a seed share initial weights and batch draws. It writes
-one cell
+:class:`~sb3_rmbil.presets.RMBILConfig`); so all variants of a seed share initial weights and batch draws
+(``--draw d`` takes another sample of both, to see the spread of the CVAE's training noise; ``generator_members=K``
+trains ``K`` fresh CVAEs whose references the policy averages). It writes one cell
 (``<out>/<env>/<name>/n<N>_s<seed>.json``, written once; a finished cell is skipped). A cell holds:
 
 * the policy's returns (and successes on a goal task) on 50 episodes of the tuning stream
@@ -24,6 +25,7 @@ one cell
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Sequence
 from pathlib import Path
@@ -38,7 +40,7 @@ from benchmarks.ablations.goal_tuning import kind_suffix, learner_settings, rate
 from benchmarks.harness.cells import demo_indices, load_demos, n_shipped
 from benchmarks.methods.policies import flat_part
 from sb3_rmbil import RMBIL, goals
-from sb3_rmbil.generator import CVAEGenerator
+from sb3_rmbil.generator import CVAEEnsemble, CVAEGenerator
 
 #: Held-out demonstrations scored offline per cell (the first ones not trained on).
 HELDOUT_DEMOS = 30
@@ -80,15 +82,34 @@ def base_model(
     return RMBIL.load(path, demonstrations=demos, rng=np.random.default_rng(seed)), seconds
 
 
-def with_fresh_generator(base: RMBIL, overrides: dict[str, Any], seed: int) -> RMBIL:
-    """A copy of ``base`` with ``overrides`` whose CVAE is re-initialized (seeded by ``seed``), ready to train."""
-    model = base.with_settings(**overrides)
-    torch.manual_seed(seed)
-    gen = model.generator
-    fresh = CVAEGenerator(gen.state_dim, gen.latent_dim, model.config.generator_hidden, model.config.activation)
-    state = fresh.state_dict()
-    state["step_scale"] = gen.step_scale.clone()  # the demonstrations' step spread, as set_demonstrations set it
-    gen.load_state_dict(state)
+def with_fresh_generator(base: RMBIL, overrides: dict[str, Any], seed: int, draw: int = 0) -> RMBIL:
+    """A copy of ``base`` with ``overrides`` whose CVAE is re-initialized, ready to train.
+
+    Draw 0 seeds the initial weights with ``seed`` and keeps ``base``'s batch draws; draw ``d > 0`` seeds both from
+    ``(seed, d)``, another sample of the CVAE's training noise on the same Neural ODE and controller. An override of
+    ``generator_members`` (which :meth:`~sb3_rmbil.RMBIL.with_settings` refuses, since it shapes a network) builds
+    that many fresh CVAEs, averaged as a :class:`~sb3_rmbil.generator.CVAEEnsemble`.
+    """
+    overrides = dict(overrides)
+    members = int(overrides.pop("generator_members", base.config.generator_members))
+    rng = None if draw == 0 else np.random.default_rng([seed, draw])
+    model = base.with_settings(rng=rng, **overrides)
+    torch.manual_seed(seed if draw == 0 else int(np.random.SeedSequence([seed, draw]).generate_state(1)[0]))
+    old = model.generator
+    # the demonstrations' step spread, as set_demonstrations set it
+    step_scale = (old.members[0] if isinstance(old, CVAEEnsemble) else old).step_scale.clone()
+    cvaes = [
+        CVAEGenerator(old.state_dim, old.latent_dim, model.config.generator_hidden, model.config.activation)
+        for _ in range(members)
+    ]
+    for cvae in cvaes:
+        cvae.step_scale.copy_(step_scale)
+    if members == base.config.generator_members == 1:
+        old.load_state_dict(cvaes[0].state_dict())  # in place: the policy already holds this module
+        return model
+    fresh = (cvaes[0] if members == 1 else CVAEEnsemble(cvaes)).to(model.device)
+    model.config = dataclasses.replace(model.config, generator_members=members)
+    model.generator = flat_part(model.policy).generator = fresh
     return model
 
 
@@ -116,14 +137,15 @@ def run_cell(
     episodes: int,
     base_settings: dict[str, Any],
     demo_kind: str = "stochastic",
+    draw: int = 0,
 ) -> dict:
-    """Trains and rates one variant's CVAE on the seed's base fit (on the shipped demonstrations of
-    ``demo_kind``); returns the cell's record."""
+    """Trains and rates one variant's CVAE (its ``draw``, :func:`with_fresh_generator`) on the seed's base fit (on
+    the shipped demonstrations of ``demo_kind``); returns the cell's record."""
     pool = n_shipped(env_id, demo_kind)
     indices = demo_indices(n_demos, seed, pool)
     demos = load_demos(env_id, indices, demo_kind)
     base, base_seconds = base_model(out, env_id, n_demos, seed, demos, base_settings, demo_kind)
-    model = with_fresh_generator(base, overrides, seed)
+    model = with_fresh_generator(base, overrides, seed, draw)
     phase = model.train_generator(progress_bar=False)
     held = load_demos(env_id, [i for i in range(pool) if i not in indices][:HELDOUT_DEMOS], demo_kind)
     return dict(
@@ -131,6 +153,7 @@ def run_cell(
         overrides=overrides,
         n_demos=n_demos,
         seed=seed,
+        draw=draw,
         demo_kind=demo_kind,
         base_settings=base_settings,
         base_fit_seconds=base_seconds,
@@ -146,6 +169,9 @@ def main(argv: list[str] | None = None) -> None:
         __doc__.split("\n\n")[0], Path(__file__).resolve().parents[1] / "results" / "generator_tuning", "101,102"
     )
     parser.add_argument("--base-set", action="append", default=[], metavar="KEY=VALUE", help="a setting of the base RMBIL fit")
+    parser.add_argument(
+        "--draw", type=int, default=0, help="which sample of the CVAE's initial weights and batches (0: the seed's own)"
+    )
     args = parser.parse_args(argv)
     overrides = learner_settings("rmbil", args.set).get("overrides", {})  # each key checked as an RMBILConfig field
     if len(overrides) != len(args.set):
@@ -154,7 +180,9 @@ def main(argv: list[str] | None = None) -> None:
     write_cells(
         parser,
         args,
-        lambda seed: run_cell(args.out, args.env, overrides, args.demos, seed, args.episodes, base_settings, args.demo_kind),
+        lambda seed: run_cell(
+            args.out, args.env, overrides, args.demos, seed, args.episodes, base_settings, args.demo_kind, args.draw
+        ),
     )
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -49,6 +50,31 @@ def test_a_fresh_generator_is_seeded_and_keeps_the_step_scale(tmp_path: Path) ->
     for p, q in zip(a.generator.parameters(), b.generator.parameters(), strict=True):
         assert torch.equal(p, q)
     assert torch.all(a.generator.step_scale == 0.5) and b.config.generator_weight_decay == 1.0
+
+
+def test_another_draw_and_a_cvae_ensemble_on_the_same_fit(tmp_path: Path) -> None:
+    from sb3_rmbil import RMBIL, demos
+    from sb3_rmbil.generator import CVAEEnsemble
+
+    model = RMBIL(demos.load("Pendulum-v1", 2), preset="tiny", windows_per_epoch=256)
+    model.generator.step_scale.fill_(0.5)
+    own, again, other = (generator_tuning.with_fresh_generator(model, {}, 7, draw) for draw in (0, 0, 1))
+    assert all(torch.equal(p, q) for p, q in zip(own.generator.parameters(), again.generator.parameters(), strict=True))
+    assert not torch.equal(next(own.generator.parameters()), next(other.generator.parameters()))
+    assert own._torch_gen.initial_seed() == model._torch_gen.initial_seed() != other._torch_gen.initial_seed()
+    five = generator_tuning.with_fresh_generator(model, {"generator_members": 5}, 7)
+    assert isinstance(five.generator, CVAEEnsemble) and len(five.generator.members) == 5
+    assert five.config.generator_members == 5 and model.config.generator_members == 1
+    assert five.policy.generator is five.generator and model.policy.generator is model.generator  # base untouched
+    assert all(torch.all(m.step_scale == 0.5) for m in five.generator.members)
+    five.train_generator(n_epochs=1, progress_bar=False)  # trains the members the policy tracks
+    obs = np.zeros((1, model.observation_space.shape[0]), dtype=np.float32)
+    five.save(tmp_path / "five.zip")  # the config and the networks agree: it loads as a 5-CVAE fit
+    loaded = RMBIL.load(tmp_path / "five.zip")
+    assert isinstance(loaded.generator, CVAEEnsemble) and len(loaded.generator.members) == 5
+    np.testing.assert_allclose(
+        loaded.policy.predict(obs, deterministic=True)[0], five.policy.predict(obs, deterministic=True)[0]
+    )
 
 
 def test_deterministic_demonstrations_get_their_own_base_fit_and_cell(tmp_path: Path) -> None:
