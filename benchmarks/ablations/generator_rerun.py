@@ -1,13 +1,14 @@
 """The CVAE phase re-run on a harness run's stored RMBIL fits: a setting of the generator, paired, on evaluation seeds.
 
-Each ``rmbil`` fit of ``--run`` with ``--demos`` demonstrations (one per training seed, a single fit, not an
-ensemble) is loaded with the demonstrations its cell trained on (``fit.json``'s ``demo_indices``). Its Neural ODE and
-controller are kept, and the CVAE phase is trained twice from the same fresh initial weights and batch draws (seeded
-by the training seed, :func:`benchmarks.ablations.generator_tuning.with_fresh_generator`): once with the fit's own
+Each ``rmbil`` fit of ``--run`` with ``--demos`` demonstrations (one per training seed: a single fit, or an
+ensemble of fits, :class:`~sb3_rmbil.RMBILEnsemble`) is loaded with the demonstrations its cell trained on
+(``fit.json``'s ``demo_indices``). Its Neural ODE and controller are kept (every member's, in an ensemble), and the
+CVAE phase is trained twice from the same fresh initial weights and batch draws (seeded by the training seed, or by
+the member's seed, :func:`benchmarks.ablations.generator_tuning.with_fresh_generator`): once with the fit's own
 settings (``control``) and once with the ``--set`` items (``variant``, fields of
-:class:`~sb3_rmbil.presets.RMBILConfig`). Both are rated as the demos sweep rates the cell: at the fit's training gain
-with the paper's outer loop, on the cell's evaluation stream (``DEMOS_EVAL_SEED``). The cell's own harness return is
-printed beside them.
+:class:`~sb3_rmbil.presets.RMBILConfig`; ``generator_members`` too). Both are rated as the demos sweep rates the
+cell: at the fit's training gain with the paper's outer loop, on the cell's evaluation stream (``DEMOS_EVAL_SEED``).
+The cell's own harness return is printed beside them.
 
 The phases before the CVAE do not read its settings, so ``variant`` is what a fit with those settings would give on
 that Neural ODE and controller, and the gap to ``control`` is the setting's effect with the CVAE's training noise
@@ -39,19 +40,35 @@ from benchmarks.ablations.goal_tuning import learner_settings
 from benchmarks.harness.cells import load_demos
 from benchmarks.harness.storage import env_tag
 from benchmarks.seeds import DEMOS_EVAL_SEED, eval_seed
-from sb3_rmbil import RMBIL, demos
+from sb3_rmbil import RMBIL, RMBILEnsemble, demos
 
 
-def rerun(folder: Path, trajs: list, overrides: dict[str, Any], seed: int) -> tuple[RMBIL, float]:
-    """The fit in ``folder`` with a fresh CVAE trained with ``overrides`` (seeded by ``seed``) and its seconds."""
-    base = RMBIL.load(folder / "rmbil.zip", demonstrations=trajs, rng=np.random.default_rng(seed))
+def fresh_cvae(base: RMBIL, overrides: dict[str, Any], seed: int) -> tuple[RMBIL, float]:
+    """``base`` with a fresh CVAE trained with ``overrides`` (seeded by ``seed``), and the seconds it took."""
     model = with_fresh_generator(base, overrides, seed)
     start = time.perf_counter()
     model.train_generator(progress_bar=False)
     return model, time.perf_counter() - start
 
 
-def rate(model: RMBIL, env_id: str, episodes: int, seed: int) -> dict[str, Any]:
+def rerun(folder: Path, trajs: list, overrides: dict[str, Any], seed: int) -> tuple[RMBIL | RMBILEnsemble, float]:
+    """The fit in ``folder`` with fresh CVAEs trained with ``overrides``, and their seconds: a single fit's seeded by
+    the training ``seed``, an ensemble's member by member, each seeded by its own recorded seed."""
+    fit = json.loads((folder / "fit.json").read_text())
+    if fit["settings"].get("n_members", 1) == 1:
+        base = RMBIL.load(folder / "rmbil.zip", demonstrations=trajs, rng=np.random.default_rng(seed))
+        return fresh_cvae(base, overrides, seed)
+    ensemble = RMBILEnsemble.load(folder / "rmbil.zip", demonstrations=trajs)
+    members, seconds = [], 0.0
+    for member, member_seed in zip(ensemble.members, ensemble.seeds, strict=True):
+        seeded = member.with_settings(rng=np.random.default_rng(member_seed))  # as RMBIL.load(..., rng=...) would
+        model, spent = fresh_cvae(seeded, overrides, member_seed)
+        members.append(model)
+        seconds += spent
+    return RMBILEnsemble.from_members(members, ensemble.seeds), seconds
+
+
+def rate(model: RMBIL | RMBILEnsemble, env_id: str, episodes: int, seed: int) -> dict[str, Any]:
     """Normalized mean return (and success rate on a goal task) on the cell's demos-sweep evaluation stream."""
     out = M.evaluate_episodes(model.policy, env_id, episodes, eval_seed(DEMOS_EVAL_SEED, seed))
     row = dict(normalized=float(np.mean(demos.normalize_return(env_id, np.asarray(out["returns"])))))
@@ -69,8 +86,6 @@ def study(run: Path, env_id: str, n_demos: int, overrides: dict[str, Any], seeds
         if seeds is not None and seed not in seeds:
             continue
         fit = json.loads((folder / "fit.json").read_text())
-        if fit["settings"].get("n_members", 1) != 1:
-            raise SystemExit(f"{folder} is an ensemble of fits; this script re-runs single fits (rmbil.n_members=1).")
         trajs = load_demos(env_id, fit["demo_indices"], fit["demo_kind"], fit["max_demo_steps"])
         row: dict[str, Any] = dict(seed=seed)
         try:
@@ -111,7 +126,7 @@ def to_markdown(result: dict[str, Any]) -> str:
 def main(argv: list[str] | None = None) -> None:
     """Command-line entry point."""
     p = argparse.ArgumentParser(prog="python -m benchmarks.ablations.generator_rerun", description=__doc__.split("\n\n")[0])
-    p.add_argument("--run", type=Path, required=True, help="a harness run folder with single rmbil fits")
+    p.add_argument("--run", type=Path, required=True, help="a harness run folder with rmbil fits (single fits or ensembles)")
     p.add_argument("--env", required=True)
     p.add_argument("--demos", type=int, required=True)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a setting of the CVAE phase")
