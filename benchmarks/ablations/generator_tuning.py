@@ -91,7 +91,10 @@ def with_fresh_generator(base: RMBIL, overrides: dict[str, Any], seed: int, draw
     that many fresh CVAEs, averaged as a :class:`~sb3_rmbil.generator.CVAEEnsemble`.
     """
     overrides = dict(overrides)
-    members = int(overrides.pop("generator_members", base.config.generator_members))
+    members = overrides.pop("generator_members", base.config.generator_members)
+    config = dataclasses.replace(base.config, generator_members=members)  # validates the count before any work
+    if draw < 0:
+        raise ValueError(f"draw must be >= 0, got {draw}.")
     rng = None if draw == 0 else np.random.default_rng([seed, draw])
     model = base.with_settings(rng=rng, **overrides)
     torch.manual_seed(seed if draw == 0 else int(np.random.SeedSequence([seed, draw]).generate_state(1)[0]))
@@ -108,7 +111,7 @@ def with_fresh_generator(base: RMBIL, overrides: dict[str, Any], seed: int, draw
         old.load_state_dict(cvaes[0].state_dict())  # in place: the policy already holds this module
         return model
     fresh = (cvaes[0] if members == 1 else CVAEEnsemble(cvaes)).to(model.device)
-    model.config = dataclasses.replace(model.config, generator_members=members)
+    model.config = dataclasses.replace(model.config, generator_members=config.generator_members)
     model.generator = flat_part(model.policy).generator = fresh
     return model
 
@@ -173,6 +176,8 @@ def main(argv: list[str] | None = None) -> None:
         "--draw", type=int, default=0, help="which sample of the CVAE's initial weights and batches (0: the seed's own)"
     )
     args = parser.parse_args(argv)
+    if args.draw < 0:
+        parser.error(f"--draw must be >= 0, got {args.draw}")
     overrides = learner_settings("rmbil", args.set).get("overrides", {})  # each key checked as an RMBILConfig field
     if len(overrides) != len(args.set):
         parser.error("every --set item must be a field of RMBILConfig (the generator's settings)")

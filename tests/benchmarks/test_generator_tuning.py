@@ -62,6 +62,10 @@ def test_another_draw_and_a_cvae_ensemble_on_the_same_fit(tmp_path: Path) -> Non
     assert all(torch.equal(p, q) for p, q in zip(own.generator.parameters(), again.generator.parameters(), strict=True))
     assert not torch.equal(next(own.generator.parameters()), next(other.generator.parameters()))
     assert own._torch_gen.initial_seed() == model._torch_gen.initial_seed() != other._torch_gen.initial_seed()
+    with pytest.raises(ValueError, match="generator_members"):
+        generator_tuning.with_fresh_generator(model, {"generator_members": 0}, 7)
+    with pytest.raises(ValueError, match="draw"):
+        generator_tuning.with_fresh_generator(model, {}, 7, -1)
     five = generator_tuning.with_fresh_generator(model, {"generator_members": 5}, 7)
     assert isinstance(five.generator, CVAEEnsemble) and len(five.generator.members) == 5
     assert five.config.generator_members == 5 and model.config.generator_members == 1
