@@ -51,10 +51,12 @@ def fresh_cvae(base: RMBIL, overrides: dict[str, Any], seed: int) -> tuple[RMBIL
     return model, time.perf_counter() - start
 
 
-def rerun(folder: Path, trajs: list, overrides: dict[str, Any], seed: int) -> tuple[RMBIL | RMBILEnsemble, float]:
-    """The fit in ``folder`` with fresh CVAEs trained with ``overrides``, and their seconds: a single fit's seeded by
-    the training ``seed``, an ensemble's member by member, each seeded by its own recorded seed."""
-    fit = json.loads((folder / "fit.json").read_text())
+def rerun(
+    folder: Path, fit: dict[str, Any], trajs: list, overrides: dict[str, Any], seed: int
+) -> tuple[RMBIL | RMBILEnsemble, float]:
+    """The fit in ``folder`` (``fit``: its ``fit.json``) with fresh CVAEs trained with ``overrides``, and their
+    seconds: a single fit's seeded by the training ``seed``, an ensemble's member by member, each seeded by its own
+    recorded seed."""
     if fit["settings"].get("n_members", 1) == 1:
         base = RMBIL.load(folder / "rmbil.zip", demonstrations=trajs, rng=np.random.default_rng(seed))
         return fresh_cvae(base, overrides, seed)
@@ -93,7 +95,7 @@ def study(run: Path, env_id: str, n_demos: int, overrides: dict[str, Any], seeds
         except FileNotFoundError:
             row["harness"] = {}
         for name, settings in (("control", {}), ("variant", overrides)):
-            model, seconds = rerun(folder, trajs, settings, seed)
+            model, seconds = rerun(folder, fit, trajs, settings, seed)
             row[name] = dict(rate(model, env_id, config.get("eval_episodes", 50), seed), generator_seconds=seconds)
         rows.append(row)
         print(json.dumps(row), flush=True)

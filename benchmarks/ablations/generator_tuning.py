@@ -92,7 +92,7 @@ def with_fresh_generator(base: RMBIL, overrides: dict[str, Any], seed: int, draw
     """
     overrides = dict(overrides)
     members = overrides.pop("generator_members", base.config.generator_members)
-    config = dataclasses.replace(base.config, generator_members=members)  # validates the count before any work
+    dataclasses.replace(base.config, generator_members=members)  # validates the count before any work
     if draw < 0:
         raise ValueError(f"draw must be >= 0, got {draw}.")
     rng = None if draw == 0 else np.random.default_rng([seed, draw])
@@ -107,12 +107,9 @@ def with_fresh_generator(base: RMBIL, overrides: dict[str, Any], seed: int, draw
     ]
     for cvae in cvaes:
         cvae.step_scale.copy_(step_scale)
-    if members == base.config.generator_members == 1:
-        old.load_state_dict(cvaes[0].state_dict())  # in place: the policy already holds this module
-        return model
-    fresh = (cvaes[0] if members == 1 else CVAEEnsemble(cvaes)).to(model.device)
-    model.config = dataclasses.replace(model.config, generator_members=config.generator_members)
-    model.generator = flat_part(model.policy).generator = fresh
+    model.config = dataclasses.replace(model.config, generator_members=members)
+    # the model trains the generator it holds, and its policy tracks the references of the one it holds
+    model.generator = flat_part(model.policy).generator = (cvaes[0] if members == 1 else CVAEEnsemble(cvaes)).to(model.device)
     return model
 
 

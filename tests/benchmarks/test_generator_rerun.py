@@ -46,7 +46,7 @@ def test_an_ensemble_is_re_run_member_by_member(tmp_path: Path) -> None:
     folder = stored_fits(run, "Hopper-v4", 1)[0]
     fit = json.loads((folder / "fit.json").read_text())
     trajs = load_demos("Hopper-v4", fit["demo_indices"], fit["demo_kind"], fit["max_demo_steps"])
-    model, seconds = generator_rerun.rerun(folder, trajs, {"generator_members": 2}, 0)
+    model, seconds = generator_rerun.rerun(folder, fit, trajs, {"generator_members": 2}, 0)
     assert isinstance(model, RMBILEnsemble) and model.seeds == fit["member_seeds"] and seconds > 0
     assert all(isinstance(m.generator, CVAEEnsemble) and m.config.generator_members == 2 for m in model.members)
     stored = RMBILEnsemble.load(folder / "rmbil.zip")
