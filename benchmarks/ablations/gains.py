@@ -8,7 +8,10 @@ and evaluated at every gain of ``--gains`` with every outer loop of ``--loops`` 
 * with ``--terrains``, on every ``sb3_rmbil`` terrain built on the env, on the robustness experiment's stream
   (``ROBUST_EVAL_SEED``), as that experiment runs them: 1000 steps with falls ignored, normalized against the flat
   env's reference with termination ignored, plus the share of episodes without a fall (the env never
-  signalled a termination) and the distance walked (``x_position``, m).
+  signalled a termination) and the distance walked (``x_position``, m). Where the run's robustness experiment has
+  measured the expert and the random policy on a terrain (episodes of the same length), each row also holds
+  ``terrain_normalized``, against those two, the robustness table's ``norm. (terrain ref)``; the Markdown table
+  then shows it.
 
 Writes ``gains_<env>_n<demos>.json`` and ``.md`` into the run folder (``--out`` elsewhere) and refuses to overwrite.
 
@@ -27,7 +30,7 @@ import torch
 
 from benchmarks import methods as M
 from benchmarks.ablations import harness_returns, refuse_existing, stored_fits, write_result
-from benchmarks.experiments.robustness import terrains_for
+from benchmarks.experiments.robustness import normalize, terrain_references, terrains_for
 from benchmarks.harness.config import HarnessConfig
 from benchmarks.harness.storage import env_tag
 from benchmarks.seeds import DEMOS_EVAL_SEED, ROBUST_EVAL_SEED, eval_seed
@@ -45,7 +48,8 @@ def _rate(policy: Any, env_id: str, flat_env: str, episodes: int, seed: int, ste
     out = M.evaluate_episodes(policy, env_id, episodes, seed, **kwargs)
     returns = np.asarray(out["returns"])
     termination = "ignored" if steps else "honoured"
-    row = dict(normalized=float(np.mean(demos.normalize_return(flat_env, returns, termination))))
+    row = dict(mean_return=float(np.mean(returns)))
+    row["normalized"] = float(np.mean(demos.normalize_return(flat_env, returns, termination)))
     row["mean_length"] = float(np.mean(out["lengths"]))
     if steps:
         row.update(no_fall=1.0 - float(np.mean(out["falls"])), distance=float(np.mean(out["distances"])))
@@ -77,12 +81,15 @@ def study(
             harness = {}
         for env in envs:
             on_terrain = env != env_id
+            refs = terrain_references(run, env, steps) if on_terrain else {}
             stream = eval_seed(ROBUST_EVAL_SEED if on_terrain else DEMOS_EVAL_SEED, seed)
             for loop in loops:
                 for gain in gains:
                     policy.outer_loop, policy.gain = loop, gain
                     row = dict(seed=seed, env=env, loop=loop, gain=gain)
                     row.update(_rate(policy, env, env_id, episodes, stream, steps if on_terrain else None))
+                    if refs:
+                        row["terrain_normalized"] = normalize(row["mean_return"], refs)
                     rows.append(row)
                     print(json.dumps(row), flush=True)
         rows.append(dict(seed=seed, env=env_id, harness=harness))
@@ -104,16 +111,25 @@ def to_markdown(result: dict[str, Any]) -> str:
     for env in dict.fromkeys(r["env"] for r in rated):
         terrain = env != result["env"]
         lines += [f"## {env}", ""]
+        key = "normalized"
         if terrain:
-            lines += ["Per seed: normalized return (share of episodes without a fall, mean distance walked).", ""]
+            if all("terrain_normalized" in r for r in rated if r["env"] == env):
+                key = "terrain_normalized"
+                ref = "the expert and random policy the run's robustness experiment measured on this terrain"
+            else:
+                ref = "the flat env's reference (the run has no robustness references for this terrain)"
+            lines += [
+                f"Per seed: normalized return against {ref} (share of episodes without a fall, mean distance walked).",
+                "",
+            ]
         lines += ["| loop | K_n | " + " | ".join(f"s{s}" for s in seeds) + " | mean |"]
         lines.append("|---|---|" + "---|" * (len(seeds) + 1))
         for loop in result["loops"]:
             for gain in result["gains"]:
                 cells = {r["seed"]: r for r in rated if r["env"] == env and r["loop"] == loop and r["gain"] == gain}
-                values = [cells[s]["normalized"] for s in seeds]
+                values = [cells[s][key] for s in seeds]
                 text = [
-                    f"{cells[s]['normalized']:.3f}"
+                    f"{cells[s][key]:.3f}"
                     + (f" ({cells[s]['no_fall']:.2f} no fall, {cells[s]['distance']:.1f} m)" if terrain else "")
                     for s in seeds
                 ]

@@ -18,7 +18,7 @@ from benchmarks.experiments.demos import _cells
 from benchmarks.harness.cells import ensure_fit, evaluate_variants, fit_job, fit_summary
 from benchmarks.harness.config import HarnessConfig
 from benchmarks.harness.executors import Job, run_waves
-from benchmarks.harness.storage import env_tag, replace_file, write_cell
+from benchmarks.harness.storage import env_tag, read_json, replace_file, write_cell
 from benchmarks.reporting import plotting
 from benchmarks.reporting.tables import aggregate, robustness_markdown, to_csv
 from benchmarks.seeds import ROBUST_EVAL_SEED
@@ -34,8 +34,28 @@ def terrains_for(env_id: str) -> list[str]:
 
 def robust_cell_path(config: HarnessConfig, terrain: str, method: str, seed: int | None) -> Path:
     """File of one robustness cell (``seed=None``: a reference policy, ``method`` ``_expert`` / ``_random``)."""
+    return _cell_path(config.run_dir, terrain, method, seed)
+
+
+def _cell_path(run_dir: Path, terrain: str, method: str, seed: int | None) -> Path:
     name = "ref.json" if seed is None else f"s{seed}.json"
-    return config.run_dir / "robustness" / "cells" / env_tag(terrain) / method / name
+    return run_dir / "robustness" / "cells" / env_tag(terrain) / method / name
+
+
+def terrain_references(run_dir: Path, terrain: str, steps: int) -> dict[str, float]:
+    """Mean returns of the expert and the random policy that run ``run_dir``'s robustness experiment measured on
+    ``terrain`` in episodes of ``steps`` steps: ``{"expert": ..., "random": ...}``, or ``{}`` where either cell is
+    missing or was made with episodes of another length."""
+    refs = {}
+    for which in ("expert", "random"):
+        path = _cell_path(run_dir, terrain, f"_{which}", None)
+        if not path.exists():
+            return {}
+        cell = read_json(path)
+        if cell["episode_steps"] != steps:
+            return {}
+        refs[which] = float(np.mean(cell["variants"][which]["returns"]))
+    return refs
 
 
 def robustness_cell(config: HarnessConfig, env_id: str, terrain: str, method: str, seed: int | None) -> None:
@@ -109,7 +129,7 @@ def _reference_policy(env_id: str, which: str, seed: int) -> Any:
     return experts.load(env_id) if which == "_expert" else M.random_policy(env_id, seed)
 
 
-def _normalize(ret: float, ref: dict[str, float]) -> float:
+def normalize(ret: float, ref: dict[str, float]) -> float:
     """``ret`` with ``ref``'s expert at 1 and random policy at 0 (nan without both)."""
     if not {"expert", "random"} <= set(ref):
         return math.nan
@@ -143,7 +163,7 @@ def summarize_robustness(config: HarnessConfig) -> dict[str, Path]:
             falls, distances = res.get("falls", [math.nan] * n), res.get("distances", [math.nan] * n)
             rows = zip(res["returns"], res["lengths"], normalized, falls, distances, strict=True)
             for i, (ret, length, norm, fell, distance) in enumerate(rows):
-                nm, nt = _normalize(ret, ref), _normalize(ret, local)
+                nm, nt = normalize(ret, ref), normalize(ret, local)
                 records.append(
                     dict(
                         experiment="robustness",

@@ -3,11 +3,14 @@ loop and the terrains, and refuses to overwrite its outputs or to take unknown l
 
 from __future__ import annotations
 
+import json
+import shutil
 from pathlib import Path
 
 import pytest
 
 from benchmarks.ablations import gains
+from benchmarks.harness.storage import env_tag
 from tests.benchmarks.test_seed_failure import _tiny_run
 
 
@@ -35,6 +38,31 @@ def test_terrains_report_falls_and_distance(tiny_run: Path) -> None:
     }
     assert all(r["mean_length"] == 20 and 0.0 <= r["no_fall"] <= 1.0 and r["distance"] == r["distance"] for r in terrain)
     assert "no fall" in gains.to_markdown(result)
+
+
+def _reference_cell(run: Path, terrain: str, which: str, mean: float, steps: int) -> None:
+    path = run / "robustness" / "cells" / env_tag(terrain) / f"_{which}" / "ref.json"
+    path.parent.mkdir(parents=True)
+    path.write_text(json.dumps(dict(episode_steps=steps, variants={which: dict(returns=[mean - 1.0, mean + 1.0])})))
+
+
+def test_terrains_are_normalized_with_the_runs_own_terrain_references(tiny_run: Path, tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)
+    _reference_cell(run, "sb3_rmbil/HopperUneven-v0", "expert", 300.0, 20)
+    _reference_cell(run, "sb3_rmbil/HopperUneven-v0", "random", 100.0, 20)
+    _reference_cell(run, "sb3_rmbil/HopperSlope05-v0", "expert", 300.0, 1000)  # other episodes: not a reference
+    _reference_cell(run, "sb3_rmbil/HopperSlope05-v0", "random", 100.0, 1000)
+    result = gains.study(run, "Hopper-v4", 1, [1.0], ["trajectory"], 1, terrains=True, steps=20)
+    rows = {r["env"]: r for r in result["rows"] if "loop" in r}
+    uneven = rows["sb3_rmbil/HopperUneven-v0"]
+    assert uneven["terrain_normalized"] == pytest.approx((uneven["mean_return"] - 100.0) / 200.0)
+    assert "terrain_normalized" not in rows["sb3_rmbil/HopperSlope05-v0"]
+    assert "terrain_normalized" not in rows["Hopper-v4"]
+    table = gains.to_markdown(result)
+    uneven_part = table.split("## sb3_rmbil/HopperUneven-v0")[1].split("##")[0]
+    assert "measured on this terrain" in uneven_part and f"{uneven['terrain_normalized']:.3f}" in uneven_part
+    assert "no robustness references" in table.split("## sb3_rmbil/HopperSlope05-v0")[1].split("##")[0]
 
 
 def test_cli_refuses_to_overwrite_and_checks_its_flags(tiny_run: Path, tmp_path: Path) -> None:
