@@ -32,6 +32,7 @@ def evaluate_episodes(
     max_episode_steps: int | None = None,
     n_envs: int = 10,
     callback: Callable[[dict[str, Any], dict[str, Any]], None] | None = None,
+    env_kwargs: dict[str, Any] | None = None,
 ) -> dict[str, list]:
     """Per-episode returns, lengths and, on a goal-conditioned task, successes of ``policy`` (deterministic), with
     SB3's ``evaluate_policy``.
@@ -47,6 +48,7 @@ def evaluate_episodes(
         max_episode_steps: Time limit (None: the env's own).
         n_envs: Sub-envs stepped together (batched ``predict``); SB3 spreads the episodes over them without bias.
         callback: Passed to ``evaluate_policy``: called after every counted step of every sub-env with its locals.
+        env_kwargs: Keyword arguments of ``gym.make`` (e.g. a terrain's ``height_obs_relative_to_ground``).
 
     Returns:
         ``returns`` and ``lengths``; for a task of :data:`sb3_rmbil.goal_tasks.GOAL_TASKS` ``successes``: whether
@@ -79,7 +81,7 @@ def evaluate_episodes(
             callback(local, globals_)
 
     def make() -> gym.Env:
-        env = gym.make(env_id, max_episode_steps=max_episode_steps)
+        env = gym.make(env_id, max_episode_steps=max_episode_steps, **(env_kwargs or {}))
         if ignore_termination:
             env = IgnoreTermination(env)
         return Monitor(env)  # outermost, so it sees the episode as the evaluation does

@@ -31,7 +31,10 @@ slope the ground is 0.52 m higher after 30 m, so a fallen Hopper would still cou
 (range ``(0.8, 2.0)``) would be "unhealthy" after ~40 m uphill or ~25 m downhill.  By default
 (``health_relative_to_ground=True``) the range is therefore shifted by the ground height under the torso
 (:meth:`TerrainEnvMixin.ground_height`), which on flat ground is exactly the base check.  The observation is not
-changed: ``obs[0]`` stays the absolute torso height, as in the base env.
+changed by default: ``obs[0]`` stays the absolute torso height, as in the base env (and the paper's envs). Uphill that
+height leaves the range a flat-ground policy was trained on: on both slopes the expert and RMBIL fall after 8-12 m,
+and with ``height_obs_relative_to_ground=True`` (the torso height above the ground under it, like the health check)
+they walk about 21 m, as on flat ground (``benchmarks/results/hopper_gac_x3/README.md``, "The slopes").
 """
 
 from __future__ import annotations
@@ -293,6 +296,8 @@ class TerrainEnvMixin:
         redraw_terrain: Redraw the heights at every reset (see above).
         health_relative_to_ground: Measure ``healthy_z_range`` from the ground height under the torso rather than
             from ``z = 0`` (see the module docstring).
+        height_obs_relative_to_ground: Observe the torso height above the ground under the torso instead of its
+            absolute ``z`` (see the module docstring); False keeps the base env's observation.
         default_camera_config: Replaces the base env's free-camera settings (used with ``camera_id=-1``).
         **kwargs: Passed on to the base env (``terminate_when_unhealthy``, ``render_mode``, ``reset_noise_scale``, ...).
     """
@@ -314,6 +319,7 @@ class TerrainEnvMixin:
         terrain_start: float = 1.0,
         redraw_terrain: bool = True,
         health_relative_to_ground: bool = True,
+        height_obs_relative_to_ground: bool = False,
         default_camera_config: dict[str, Any] | None = None,
         **kwargs: Any,
     ) -> None:
@@ -339,6 +345,7 @@ class TerrainEnvMixin:
         self._terrain_seed = terrain_seed
         self._redraw_terrain = redraw_terrain
         self._health_relative_to_ground = health_relative_to_ground
+        self._height_obs_relative_to_ground = height_obs_relative_to_ground
         self._terrain_rng: np.random.Generator | None = None
         self._heights = np.zeros(self.layout.n_boxes)
 
@@ -364,6 +371,7 @@ class TerrainEnvMixin:
             terrain_start=terrain_start,
             redraw_terrain=redraw_terrain,
             health_relative_to_ground=health_relative_to_ground,
+            height_obs_relative_to_ground=height_obs_relative_to_ground,
             default_camera_config=default_camera_config,
             **kwargs,
         )
@@ -438,6 +446,15 @@ class TerrainEnvMixin:
         info["ground_height"] = self.ground_height(float(self.data.qpos[0]))
         info["is_healthy"] = bool(self.is_healthy)
         return obs, reward, terminated, truncated, info
+
+    def _get_obs(self) -> np.ndarray:
+        """The base env's observation; with ``height_obs_relative_to_ground`` the torso height is taken from the
+        ground under the torso."""
+        obs = super()._get_obs()  # type: ignore[misc]
+        if self._height_obs_relative_to_ground:
+            z = 0 if self._exclude_current_positions_from_observation else 1  # type: ignore[attr-defined]
+            obs[z] -= self.ground_height(float(self.data.qpos[0]))
+        return obs
 
     @property
     def is_healthy(self) -> bool:

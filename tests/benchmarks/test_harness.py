@@ -379,6 +379,17 @@ def test_falls_and_distance_are_recorded_when_termination_is_ignored() -> None:
     assert "falls" not in M.evaluate_episodes(experts.load("Hopper-v4"), "Hopper-v4", 1, 0)
 
 
+def test_env_kwargs_reach_the_env() -> None:
+    random = M.random_policy("Hopper-v4", 0)
+    ends = M.evaluate_episodes(random, "Hopper-v4", 2, 0, max_episode_steps=200, n_envs=2)
+    runs_on = M.evaluate_episodes(
+        random, "Hopper-v4", 2, 0, max_episode_steps=200, n_envs=2, env_kwargs=dict(terminate_when_unhealthy=False)
+    )
+    assert max(ends["lengths"]) < 200 and runs_on["lengths"] == [200, 200]
+    with pytest.raises(ValueError, match="degrees"):
+        M.evaluate_episodes(random, "sb3_rmbil/HopperSlope10-v0", 1, 0, env_kwargs=dict(slope_deg=90.0))
+
+
 def test_robustness_rows_report_the_share_without_a_fall() -> None:
     from benchmarks.reporting.tables import aggregate, robustness_markdown
 

@@ -353,6 +353,29 @@ def test_health_check_is_relative_to_the_ground_on_slopes() -> None:
     assert walker.unwrapped.is_healthy
 
 
+@pytest.mark.parametrize("base", ["Hopper", "Walker2d"])
+def test_height_observation_relative_to_the_ground(base: str) -> None:
+    absolute = gym.make(f"sb3_rmbil/{base}Slope10-v0")
+    rel = gym.make(f"sb3_rmbil/{base}Slope10-v0", height_obs_relative_to_ground=True)
+    with_x = gym.make(
+        f"sb3_rmbil/{base}Slope10-v0", height_obs_relative_to_ground=True, exclude_current_positions_from_observation=False
+    )
+    obs = [env.reset(seed=3)[0] for env in (absolute, rel, with_x)]
+    np.testing.assert_array_equal(obs[0], obs[1])  # before the incline the ground is at 0
+    x = 41.0
+    ground = absolute.unwrapped.ground_height(x)
+    for env in (absolute, rel, with_x):
+        _set_upright(env, x, ground + 1.25)
+    seen = [env.unwrapped._get_obs() for env in (absolute, rel, with_x)]
+    assert seen[0][0] == pytest.approx(ground + 1.25) and seen[1][0] == pytest.approx(1.25)
+    np.testing.assert_array_equal(seen[0][1:], seen[1][1:])  # only the height changes
+    assert seen[2][0] == pytest.approx(x) and seen[2][1] == pytest.approx(1.25)
+    step_obs = rel.step(rel.action_space.sample() * 0)[0]
+    assert step_obs[0] == pytest.approx(rel.unwrapped.data.qpos[1] - rel.unwrapped.ground_height(rel.unwrapped.data.qpos[0]))
+    clone = pickle.loads(pickle.dumps(rel.unwrapped))
+    assert clone._height_obs_relative_to_ground
+
+
 def test_pickle_round_trip_keeps_the_terrain_arguments() -> None:
     env = make_terrain_env("Walker2d", "uneven", span=0.5, terrain_seed=9, terrain_length=5.0)
     clone = pickle.loads(pickle.dumps(env))
