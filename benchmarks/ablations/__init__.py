@@ -7,11 +7,13 @@ They evaluate with the harness's :func:`benchmarks.methods.evaluate_returns` on 
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from benchmarks import methods as M
 from benchmarks.harness.storage import env_tag
 from sb3_rmbil import demos
 
@@ -50,3 +52,12 @@ def stored_fits(run: Path, env_id: str, n_demos: int) -> dict[int, Path]:
     if not found:
         raise SystemExit(f"{root} holds no finished fit with {n_demos} demonstrations (n{n_demos}_s<seed>/rmbil.zip).")
     return dict(sorted(found.items()))
+
+
+def stored_learners(run: Path, env_id: str, n_demos: int) -> Iterator[tuple[int, M.Learner]]:
+    """``(training seed, learner)`` for each of :func:`stored_fits`, loaded one at a time with the run's ``rmbil``
+    settings (``methods/rmbil.json``)."""
+    settings = json.loads((run / "methods" / "rmbil.json").read_text())
+    settings.pop("config", None)
+    for seed, folder in stored_fits(run, env_id, n_demos).items():
+        yield seed, M.METHODS["rmbil"].load(folder, env_id, settings)

@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from benchmarks import methods as M
-from benchmarks.ablations import harness_returns, refuse_existing, stored_fits, write_result
+from benchmarks.ablations import harness_returns, refuse_existing, stored_learners, write_result
 from benchmarks.experiments.robustness import normalize, terrain_references, terrains_for
 from benchmarks.harness.config import HarnessConfig
 from benchmarks.harness.storage import env_tag
@@ -68,12 +68,9 @@ def study(
 ) -> dict[str, Any]:
     """Every fit at every gain and loop, on the flat env (and the terrains): ``{"rows": [...]}``, one row per fit,
     gain, loop and env."""
-    settings = json.loads((run / "methods" / "rmbil.json").read_text())
-    settings.pop("config", None)
     envs = terrains_for(env_id) if terrains else [env_id]
     rows = []
-    for seed, folder in stored_fits(run, env_id, n_demos).items():
-        learner = M.METHODS["rmbil"].load(folder, env_id, settings)
+    for seed, learner in stored_learners(run, env_id, n_demos):
         policy = learner.model.policy
         try:
             harness = harness_returns(run, env_id, f"n{n_demos}_s{seed}")

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from benchmarks import methods as M
-from benchmarks.ablations import refuse_existing, stored_fits, write_result
+from benchmarks.ablations import refuse_existing, stored_learners, write_result
 from benchmarks.experiments.robustness import terrains_for
 from benchmarks.harness.config import HarnessConfig
 from benchmarks.harness.storage import env_tag
@@ -58,11 +58,9 @@ def study(run: Path, env_id: str, n_demos: int, episodes: int, steps: int) -> di
     terrains = terrains_for(env_id)[1:]
     if not terrains:
         raise SystemExit(f"{env_id} has no sb3_rmbil terrains.")
-    settings = json.loads((run / "methods" / "rmbil.json").read_text())
-    settings.pop("config", None)
     policies = {"expert": (experts.load(env_id), 0)}
-    for seed, folder in stored_fits(run, env_id, n_demos).items():
-        policies[f"rmbil s{seed}"] = (M.METHODS["rmbil"].load(folder, env_id, settings).policy, seed)
+    for seed, learner in stored_learners(run, env_id, n_demos):
+        policies[f"rmbil s{seed}"] = (learner.policy, seed)
     rows = []
     for terrain in terrains:
         for name, (policy, seed) in policies.items():
