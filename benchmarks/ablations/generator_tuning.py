@@ -128,6 +128,17 @@ def offline_scores(model: RMBIL, held: Sequence[types.Trajectory]) -> dict[str, 
     return dict(reference_mse=float(torch.mean((ref - x_next) ** 2)), action_r2=float(r2))
 
 
+def cell_demos(
+    env_id: str, n_demos: int, seed: int, demo_kind: str = "stochastic"
+) -> tuple[list[types.Trajectory], list[types.Trajectory]]:
+    """The seed's training demonstrations (those the harness picks) and the held-out ones its cells are scored on
+    offline (the first :data:`HELDOUT_DEMOS` others)."""
+    pool = n_shipped(env_id, demo_kind)
+    indices = demo_indices(n_demos, seed, pool)
+    held = [i for i in range(pool) if i not in indices][:HELDOUT_DEMOS]
+    return load_demos(env_id, indices, demo_kind), load_demos(env_id, held, demo_kind)
+
+
 def run_cell(
     out: Path,
     env_id: str,
@@ -141,13 +152,10 @@ def run_cell(
 ) -> dict:
     """Trains and rates one variant's CVAE (its ``draw``, :func:`with_fresh_generator`) on the seed's base fit (on
     the shipped demonstrations of ``demo_kind``); returns the cell's record."""
-    pool = n_shipped(env_id, demo_kind)
-    indices = demo_indices(n_demos, seed, pool)
-    demos = load_demos(env_id, indices, demo_kind)
+    demos, held = cell_demos(env_id, n_demos, seed, demo_kind)
     base, base_seconds = base_model(out, env_id, n_demos, seed, demos, base_settings, demo_kind)
     model = with_fresh_generator(base, overrides, seed, draw)
     phase = model.train_generator(progress_bar=False)
-    held = load_demos(env_id, [i for i in range(pool) if i not in indices][:HELDOUT_DEMOS], demo_kind)
     return dict(
         env_id=env_id,
         overrides=overrides,

@@ -35,9 +35,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from benchmarks.ablations.generator_tuning import HELDOUT_DEMOS, base_model, offline_scores, with_fresh_generator
+from benchmarks.ablations.generator_tuning import base_model, cell_demos, offline_scores, with_fresh_generator
 from benchmarks.ablations.goal_tuning import rate
-from benchmarks.harness.cells import demo_indices, load_demos, n_shipped
 from benchmarks.methods.policies import flat_part
 from benchmarks.seeds import TUNE_EVAL_SEED, eval_seed
 from sb3_rmbil import RMBIL, diagnostics
@@ -48,14 +47,6 @@ FOLDER = Path(__file__).resolve().parent
 RUN = FOLDER.parent
 MODELS = RUN / "fits" / "draws"
 BASE_SETTINGS = {"n_members": 1, "eval_gains": [0.1]}
-
-
-def _data(seed: int) -> tuple[list, list]:
-    """The seed's training demonstration and the held-out ones, as ``generator_tuning`` picks them."""
-    pool = n_shipped(ENV, "stochastic")
-    indices = demo_indices(1, seed, pool)
-    held = [i for i in range(pool) if i not in indices][:HELDOUT_DEMOS]
-    return load_demos(ENV, indices, "stochastic"), load_demos(ENV, held, "stochastic")
 
 
 def _real_path(model: RMBIL, reset_seed: int) -> tuple[list[np.ndarray], float]:
@@ -74,7 +65,7 @@ def _real_path(model: RMBIL, reset_seed: int) -> tuple[list[np.ndarray], float]:
 
 @torch.no_grad()
 def draw(seed: int, d: int) -> dict:
-    trajs, held = _data(seed)
+    trajs, held = cell_demos(ENV, 1, seed)
     base, _ = base_model(RUN, ENV, 1, seed, trajs, BASE_SETTINGS)
     model = with_fresh_generator(base, {}, seed, d)
     with torch.enable_grad():
@@ -118,7 +109,7 @@ def draw(seed: int, d: int) -> dict:
 
 @torch.no_grad()
 def compare(seed: int, good: int, bad: int) -> None:
-    trajs, _ = _data(seed)
+    trajs, _ = cell_demos(ENV, 1, seed)
     models = {name: RMBIL.load(MODELS / f"s{seed}_d{d}.zip") for name, d in (("good", good), ("bad", bad))}
     norm = models["good"].obs_normalizer
     cloud = norm(torch.as_tensor(trajs[0].obs, dtype=torch.float32))
@@ -156,7 +147,7 @@ class KernelReference(torch.nn.Module):
 def kernel(mode: str, bandwidth: float) -> None:
     scores = {}
     for seed in (100, 101, 102):
-        trajs, _ = _data(seed)
+        trajs, _ = cell_demos(ENV, 1, seed)
         model, _ = base_model(RUN, ENV, 1, seed, trajs, BASE_SETTINGS)
         x = model.obs_normalizer(torch.as_tensor(trajs[0].obs, dtype=torch.float32))
         model.generator = flat_part(model.policy).generator = KernelReference(x[:-1], x[1:], bandwidth, mode)
