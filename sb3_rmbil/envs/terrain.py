@@ -33,8 +33,9 @@ slope the ground is 0.52 m higher after 30 m, so a fallen Hopper would still cou
 (:meth:`TerrainEnvMixin.ground_height`), which on flat ground is exactly the base check.  The observation is not
 changed by default: ``obs[0]`` stays the absolute torso height, as in the base env (and the paper's envs). Uphill that
 height carries an offset that grows with the distance walked (7-12 cm where Hopper policies fall, under one standard
-deviation of the demonstrated height): on both Hopper slopes the expert and RMBIL fall after 8-12 m, and with ``height_obs_relative_to_ground=True`` (the torso height above the ground under it, like the health check)
-they walk about 21 m, as on flat ground (``benchmarks/results/hopper_gac_x3/README.md``, "The slopes").
+deviation of the demonstrated height): on both Hopper slopes the expert and RMBIL fall after 8-12 m, and with
+``height_obs_relative_to_ground=True`` (the torso height above the ground under it, like the health check) they walk
+about 21 m, as on flat ground (``benchmarks/results/hopper_gac_x3/README.md``, "The slopes").
 """
 
 from __future__ import annotations
