@@ -45,19 +45,25 @@ def write_result(stem: Path, result: dict[str, Any], table: str) -> None:
     print(table)
 
 
-def stored_fits(run: Path, env_id: str, n_demos: int) -> dict[int, Path]:
-    """Training seed -> folder of the run's finished ``rmbil`` fit with ``n_demos`` demonstrations."""
-    root = run / "fits" / env_tag(env_id) / "rmbil"
-    found = {int(d.name.split("_s")[1]): d for d in root.glob(f"n{n_demos}_s*") if (d / "rmbil.zip").exists()}
+def stored_fits(run: Path, env_id: str, n_demos: int, method: str = "rmbil") -> dict[int, Path]:
+    """Training seed -> folder of the run's finished ``method`` fit with ``n_demos`` demonstrations.
+
+    A folder counts once its ``fit.json`` is in place (the harness renames a fit into place only then); an ``rmbil``
+    fit needs its ``rmbil.zip`` too.
+    """
+    root = run / "fits" / env_tag(env_id) / method
+    needed = ("fit.json", "rmbil.zip") if method == "rmbil" else ("fit.json",)
+    found = {int(d.name.split("_s")[1]): d for d in root.glob(f"n{n_demos}_s*") if all((d / name).exists() for name in needed)}
     if not found:
-        raise SystemExit(f"{root} holds no finished fit with {n_demos} demonstrations (n{n_demos}_s<seed>/rmbil.zip).")
+        raise SystemExit(f"{root} holds no finished fit with {n_demos} demonstrations (n{n_demos}_s<seed>/fit.json).")
     return dict(sorted(found.items()))
 
 
-def stored_learners(run: Path, env_id: str, n_demos: int) -> Iterator[tuple[int, M.Learner]]:
-    """``(training seed, learner)`` for each of :func:`stored_fits`, loaded one at a time with the run's ``rmbil``
-    settings (``methods/rmbil.json``)."""
-    settings = json.loads((run / "methods" / "rmbil.json").read_text())
+def stored_learners(run: Path, env_id: str, n_demos: int, method: str = "rmbil") -> Iterator[tuple[int, M.Learner]]:
+    """``(training seed, learner)`` for each of :func:`stored_fits`, loaded one at a time with the run's ``method``
+    settings (``methods/<method>.json``)."""
+    fits = stored_fits(run, env_id, n_demos, method)
+    settings = json.loads((run / "methods" / f"{method}.json").read_text())
     settings.pop("config", None)
-    for seed, folder in stored_fits(run, env_id, n_demos).items():
-        yield seed, M.METHODS["rmbil"].load(folder, env_id, settings)
+    for seed, folder in fits.items():
+        yield seed, M.METHODS[method].load(folder, env_id, settings)

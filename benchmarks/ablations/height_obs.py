@@ -1,18 +1,21 @@
-"""The observed torso height on the terrains: a run's stored RMBIL fits and the expert, with the env's observation
-and with the height measured from the ground (issue #15, target 5).
+"""The observed torso height on the terrains: a run's stored fits and the expert, with the env's observation and
+with the height measured from the ground (issue #15, target 5).
 
 Nothing is trained. ``obs[0]`` of Hopper-v4 and Walker2d-v4 is the torso's absolute height, and uphill it carries an
-offset that grows with the distance walked. Each ``rmbil`` fit of ``--run`` with ``--demos`` demonstrations (one per
-training seed, at its own gain and outer loop) and the shipped expert are rated on every ``sb3_rmbil`` terrain built
-on the env twice: with the env's observation, and with ``height_obs_relative_to_ground=True`` (the height above the
-ground under the torso). The protocol is the robustness experiment's (episodes of ``--steps`` steps with falls
-ignored) on the first ``--episodes`` reset seeds of each training seed's robustness stream (the expert takes seed
-0's). Each row has the mean return, the share of episodes without a fall and the mean distance walked (m).
+offset that grows with the distance walked. Each fit of ``--method`` (``rmbil`` unless given; an RMBIL fit at its own
+gain and outer loop) in ``--run`` with ``--demos`` demonstrations (one per training seed) and the shipped expert are
+rated on every ``sb3_rmbil`` terrain built on the env twice: with the env's observation, and with
+``height_obs_relative_to_ground=True`` (the height above the ground under the torso). The protocol is the robustness
+experiment's (episodes of ``--steps`` steps with falls ignored) on the first ``--episodes`` reset seeds of each
+training seed's robustness stream (the expert takes seed 0's). Each row has the mean return, the share of episodes
+without a fall and the mean distance walked (m).
 
-Writes ``height_obs_<env>_n<demos>.json`` and ``.md`` into the run folder (``--out`` elsewhere) and refuses to
-overwrite.
+Writes ``height_obs_<env>_n<demos>.json`` and ``.md`` into the run folder (``--out`` elsewhere;
+``..._n<demos>_<method>`` for a method other than ``rmbil``) and refuses to overwrite.
 
     python -m benchmarks.ablations.height_obs --run benchmarks/results/hopper_gac_x3 --env Hopper-v4 --demos 50
+    python -m benchmarks.ablations.height_obs --run benchmarks/results/hopper_bc_terrains --env Hopper-v4 --demos 50 \
+        --method bc
 """
 
 from __future__ import annotations
@@ -53,14 +56,14 @@ def _rate(policy: Any, terrain: str, episodes: int, seed: int, steps: int, relat
     )
 
 
-def study(run: Path, env_id: str, n_demos: int, episodes: int, steps: int) -> dict[str, Any]:
-    """Every fit and the expert on every terrain of ``env_id``, with each observation: ``{"rows": [...]}``."""
+def study(run: Path, env_id: str, n_demos: int, episodes: int, steps: int, method: str = "rmbil") -> dict[str, Any]:
+    """Every ``method`` fit and the expert on every terrain of ``env_id``, with each observation: ``{"rows": [...]}``."""
     terrains = terrains_for(env_id)[1:]
     if not terrains:
         raise SystemExit(f"{env_id} has no sb3_rmbil terrains.")
     policies = {"expert": (experts.load(env_id), 0)}
-    for seed, learner in stored_learners(run, env_id, n_demos):
-        policies[f"rmbil s{seed}"] = (learner.policy, seed)
+    for seed, learner in stored_learners(run, env_id, n_demos, method):
+        policies[f"{method} s{seed}"] = (learner.policy, seed)
     rows = []
     for terrain in terrains:
         for name, (policy, seed) in policies.items():
@@ -69,7 +72,7 @@ def study(run: Path, env_id: str, n_demos: int, episodes: int, steps: int) -> di
                 row.update(_rate(policy, terrain, episodes, seed, steps, relative))
                 rows.append(row)
                 print(json.dumps(row), flush=True)
-    return dict(run=str(run), env=env_id, demos=n_demos, episodes=episodes, steps=steps, rows=rows)
+    return dict(run=str(run), env=env_id, method=method, demos=n_demos, episodes=episodes, steps=steps, rows=rows)
 
 
 def to_markdown(result: dict[str, Any]) -> str:
@@ -94,7 +97,8 @@ def to_markdown(result: dict[str, Any]) -> str:
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--run", type=Path, required=True, help="a harness run folder with rmbil fits")
+    p.add_argument("--run", type=Path, required=True, help="a harness run folder with fits of --method")
+    p.add_argument("--method", default="rmbil", choices=sorted(M.METHODS), help="whose fits to rate")
     p.add_argument("--env", default="Hopper-v4")
     p.add_argument("--demos", type=int, required=True)
     p.add_argument("--episodes", type=int, default=20)
@@ -104,9 +108,10 @@ def main(argv: list[str] | None = None) -> None:
     if args.episodes < 1 or args.steps < 1:
         p.error("--episodes and --steps must be at least 1")
     torch.set_num_threads(1)
-    stem = (args.out or args.run) / f"height_obs_{env_tag(args.env)}_n{args.demos}"
+    suffix = "" if args.method == "rmbil" else f"_{args.method}"
+    stem = (args.out or args.run) / f"height_obs_{env_tag(args.env)}_n{args.demos}{suffix}"
     refuse_existing(stem)
-    result = study(args.run, args.env, args.demos, args.episodes, args.steps)
+    result = study(args.run, args.env, args.demos, args.episodes, args.steps, args.method)
     write_result(stem, result, to_markdown(result))
 
 

@@ -3,11 +3,14 @@ refuses to overwrite its outputs or to run on an env without terrains."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
 
+from benchmarks import experiments
 from benchmarks.ablations import height_obs
+from benchmarks.harness import config as hconfig
 from tests.benchmarks.test_seed_failure import _tiny_run
 
 
@@ -35,3 +38,21 @@ def test_cli_refuses_to_overwrite_and_envs_without_terrains(tiny_run: Path, tmp_
         height_obs.study(tiny_run, "HalfCheetah-v4", 1, episodes=1, steps=20)
     with pytest.raises(SystemExit):
         height_obs.main(["--run", str(tiny_run), "--demos", "1", "--episodes", "0", "--out", str(tmp_path / "x")])
+
+
+def test_another_methods_fits_are_rated_and_named_by_it(tmp_path: Path) -> None:
+    config = hconfig.HarnessConfig(
+        run_dir=tmp_path / "run",
+        method_settings={"bc": dict(n_batches=20, log_interval=10, n_members=2)},
+        eval_episodes=1,
+        max_demo_steps=50,
+        eval_envs=1,
+        progress=False,
+    )
+    experiments.run_experiments(config, ["demos"], ["Hopper-v4"], ["bc"], [1], [3], [1])
+    with pytest.raises(SystemExit, match="no finished fit"):  # the run has no rmbil fits
+        height_obs.study(config.run_dir, "Hopper-v4", 1, episodes=1, steps=5)
+    height_obs.main(["--run", str(config.run_dir), "--demos", "1", "--episodes", "1", "--steps", "5", "--method", "bc"])
+    written = config.run_dir / "height_obs_Hopper-v4_n1_bc.json"
+    result = json.loads(written.read_text())
+    assert result["method"] == "bc" and {r["policy"] for r in result["rows"]} == {"expert", "bc s3"}
