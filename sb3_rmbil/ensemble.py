@@ -316,14 +316,25 @@ class RMBILEnsemble:
     ) -> RMBILEnsemble:
         """Loads an ensemble written by :meth:`save` (nothing is unpickled).
 
+        Each member's random generator is ``np.random.default_rng(seed)`` with its recorded seed, as when the ensemble
+        was made, so training a loaded member further is reproducible (a member of unknown seed, ``-1``, gets a fresh
+        one).
+
         Raises:
             ValueError: If the file is not an RMBIL ensemble, or its weights do not match its description.
         """
         device = get_device(device)
         meta, state = load_archive(path, _FORMAT, device)
         members = [
-            RMBIL.from_archive_parts(member_meta, state[f"member{m}"], device, demonstrations, source=f"{path} member {m}")
-            for m, member_meta in enumerate(meta["members"])
+            RMBIL.from_archive_parts(
+                member_meta,
+                state[f"member{m}"],
+                device,
+                demonstrations,
+                rng=np.random.default_rng(seed) if seed >= 0 else None,
+                source=f"{path} member {m}",
+            )
+            for m, (member_meta, seed) in enumerate(zip(meta["members"], meta["seeds"], strict=True))
         ]
         return cls.from_members(members, meta["seeds"])
 

@@ -107,6 +107,9 @@ def test_save_load_round_trip_and_no_overwrite(tmp_path, demos, fitted) -> None:
         loaded.policy.predict(obs, deterministic=True)[0], fitted.policy.predict(obs, deterministic=True)[0]
     )
     assert loaded.seeds == [0, 7] and loaded.sample_period == fitted.sample_period
+    for m, seed in enumerate(loaded.seeds):  # each member's generator: as RMBIL.load(..., rng=default_rng(its seed))
+        alone = RMBIL.load(fitted.members[m].save(tmp_path / f"member{m}.zip"), rng=np.random.default_rng(seed))
+        assert loaded.members[m].rng.bit_generator.state == alone.rng.bit_generator.state
     with pytest.raises(FileExistsError):
         fitted.save(path)
     with pytest.raises(ValueError, match="not a sb3_rmbil.RMBILEnsemble"):
