@@ -11,6 +11,7 @@ import pytest
 from benchmarks import experiments
 from benchmarks.ablations import height_obs
 from benchmarks.harness import config as hconfig
+from benchmarks.harness.presets import HARNESS_PRESETS
 from tests.benchmarks.test_seed_failure import _tiny_run
 
 
@@ -43,7 +44,7 @@ def test_cli_refuses_to_overwrite_and_envs_without_terrains(tiny_run: Path, tmp_
 def test_another_methods_fits_are_rated_and_named_by_it(tmp_path: Path) -> None:
     config = hconfig.HarnessConfig(
         run_dir=tmp_path / "run",
-        method_settings={"bc": dict(n_batches=20, log_interval=10, n_members=2)},
+        method_settings={"bc": HARNESS_PRESETS["quick"].methods["bc"]},
         eval_episodes=1,
         max_demo_steps=50,
         eval_envs=1,
