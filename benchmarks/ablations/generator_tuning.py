@@ -13,7 +13,8 @@ harness would pick for that seed (``--base-set`` items change its settings) and 
 initialized with the seed, with the base's settings and its ``--set`` items (fields of
 :class:`~sb3_rmbil.presets.RMBILConfig`); so all variants of a seed share initial weights and batch draws
 (``--draw d`` takes another sample of both, to see the spread of the CVAE's training noise; ``generator_members=K``
-trains ``K`` fresh CVAEs whose references the policy averages). It writes one cell
+trains ``K`` fresh CVAEs whose references the policy averages; ``generator_hidden`` and ``latent_dim`` give them
+another shape). It writes one cell
 (``<out>/<env>/<name>/n<N>_s<seed>.json``, written once; a finished cell is skipped). A cell holds:
 
 * the policy's returns (and successes on a goal task) on 50 episodes of the tuning stream
@@ -88,11 +89,18 @@ def with_fresh_generator(base: RMBIL, overrides: dict[str, Any], seed: int, draw
     Draw 0 seeds the initial weights with ``seed`` and keeps ``base``'s batch draws; draw ``d > 0`` seeds both from
     ``(seed, d)``, another sample of the CVAE's training noise on the same Neural ODE and controller. An override of
     ``generator_members`` (which :meth:`~sb3_rmbil.RMBIL.with_settings` refuses, since it shapes a network) builds
-    that many fresh CVAEs, averaged as a :class:`~sb3_rmbil.generator.CVAEEnsemble`.
+    that many fresh CVAEs, averaged as a :class:`~sb3_rmbil.generator.CVAEEnsemble`; ``generator_hidden`` and
+    ``latent_dim`` give the fresh CVAEs another shape.
     """
     overrides = dict(overrides)
-    members = overrides.pop("generator_members", base.config.generator_members)
-    dataclasses.replace(base.config, generator_members=members)  # validates the count before any work
+    # the CVAE's own shape, which with_settings refuses because it shapes a trained network; the CVAE is new here
+    shape = dict(
+        generator_members=overrides.pop("generator_members", base.config.generator_members),
+        generator_hidden=tuple(overrides.pop("generator_hidden", base.config.generator_hidden)),
+        latent_dim=overrides.pop("latent_dim", base.config.latent_dim),
+    )
+    members = shape["generator_members"]
+    dataclasses.replace(base.config, **shape)  # validates the shape before any work
     if draw < 0:
         raise ValueError(f"draw must be >= 0, got {draw}.")
     rng = None if draw == 0 else np.random.default_rng([seed, draw])
@@ -102,12 +110,12 @@ def with_fresh_generator(base: RMBIL, overrides: dict[str, Any], seed: int, draw
     # the demonstrations' step spread, as set_demonstrations set it
     step_scale = (old.members[0] if isinstance(old, CVAEEnsemble) else old).step_scale.clone()
     cvaes = [
-        CVAEGenerator(old.state_dim, old.latent_dim, model.config.generator_hidden, model.config.activation)
+        CVAEGenerator(old.state_dim, shape["latent_dim"], shape["generator_hidden"], model.config.activation)
         for _ in range(members)
     ]
     for cvae in cvaes:
         cvae.step_scale.copy_(step_scale)
-    model.config = dataclasses.replace(model.config, generator_members=members)
+    model.config = dataclasses.replace(model.config, **shape)
     # the model trains the generator it holds, and its policy tracks the references of the one it holds
     model.generator = flat_part(model.policy).generator = (cvaes[0] if members == 1 else CVAEEnsemble(cvaes)).to(model.device)
     return model

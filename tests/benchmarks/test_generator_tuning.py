@@ -81,6 +81,29 @@ def test_another_draw_and_a_cvae_ensemble_on_the_same_fit(tmp_path: Path) -> Non
     )
 
 
+def test_a_fresh_generator_of_another_shape_on_the_same_fit(tmp_path: Path) -> None:
+    from sb3_rmbil import RMBIL, demos
+
+    model = RMBIL(demos.load("Pendulum-v1", 2), preset="tiny", windows_per_epoch=256)
+    model.generator.step_scale.fill_(0.5)
+    deep = generator_tuning.with_fresh_generator(model, {"generator_hidden": [16, 16, 16], "latent_dim": 3}, 7)
+    linears = [m for m in deep.generator.decoder.modules() if isinstance(m, torch.nn.Linear)]
+    assert [m.out_features for m in linears] == [16, 16, 16, model.generator.state_dim]
+    assert linears[0].in_features == 3 + model.generator.state_dim and deep.generator.latent_dim == 3
+    assert deep.config.generator_hidden == (16, 16, 16) and deep.config.latent_dim == 3
+    assert model.config.generator_hidden != (16, 16, 16) and model.policy.generator is model.generator  # base untouched
+    assert torch.all(deep.generator.step_scale == 0.5) and deep.policy.generator is deep.generator
+    deep.train_generator(n_epochs=1, progress_bar=False)
+    deep.save(tmp_path / "deep.zip")  # the config and the networks agree: it loads with the new shape
+    loaded = RMBIL.load(tmp_path / "deep.zip")
+    obs = np.zeros((1, model.observation_space.shape[0]), dtype=np.float32)
+    np.testing.assert_allclose(
+        loaded.policy.predict(obs, deterministic=True)[0], deep.policy.predict(obs, deterministic=True)[0]
+    )
+    with pytest.raises(ValueError, match="latent_dim"):
+        generator_tuning.with_fresh_generator(model, {"latent_dim": 0}, 7)
+
+
 def test_deterministic_demonstrations_get_their_own_base_fit_and_cell(tmp_path: Path) -> None:
     common = ["--env", "Pendulum-v1", "--demos", "2", "--seeds", "100", "--episodes", "1", "--out", str(tmp_path)]
     for kind in ("stochastic", "deterministic"):
