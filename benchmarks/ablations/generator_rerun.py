@@ -6,8 +6,9 @@ ensemble of fits, :class:`~sb3_rmbil.RMBILEnsemble`) is loaded with the demonstr
 CVAE phase is trained twice from the same fresh initial weights and batch draws (seeded by the training seed, or by
 the member's seed, :func:`benchmarks.ablations.generator_tuning.with_fresh_generator`): once with the fit's own
 settings (``control``) and once with the ``--set`` items (``variant``, fields of
-:class:`~sb3_rmbil.presets.RMBILConfig`; ``generator_members`` too). Both are rated as the demos sweep rates the
-cell: at the fit's training gain with the paper's outer loop, on the cell's evaluation stream (``DEMOS_EVAL_SEED``).
+:class:`~sb3_rmbil.presets.RMBILConfig`; ``generator_members``, ``generator_hidden`` and ``latent_dim`` too). Both
+are rated as the demos sweep rates the cell: at the fit's training gain with the paper's outer loop, on the cell's
+evaluation stream (``DEMOS_EVAL_SEED``).
 The cell's own harness return is printed beside them.
 
 The phases before the CVAE do not read its settings, so ``variant`` is what a fit with those settings would give on
