@@ -13,6 +13,13 @@ is fitted on the same demonstrations.
     PYTHONPATH=. python benchmarks/results/maze_generator_shape/probes.py latent PointMaze_UMaze-v3 0 FIT
     PYTHONPATH=. python benchmarks/results/maze_generator_shape/probes.py fit PointMaze_UMaze-v3 0 FIT
 
+``oracle``: the fit's policy with its CVAE replaced by an oracle reference, the fit's own Neural ODE stepped one
+sample from the current state under the expert's mean action, rated on 50 episodes of the tuning stream of
+``generator_tuning`` (the same stream as the tuning cells, ``TUNE_EVAL_SEED + 1000 * seed``). Success near 1 says
+the frozen controller tracking the fit's model can solve the task, so the gap is the reference's.
+
+    PYTHONPATH=. python benchmarks/results/maze_generator_shape/probes.py oracle PointMaze_UMaze-v3 101 FIT
+
 ``FIT`` is an RMBIL fit (or an ensemble, whose first member is used) trained on the demonstrations the harness picks
 for that seed (20).
 """
@@ -81,9 +88,40 @@ def fit(model: RMBIL, demos: list, held: list, env_id: str, seed: int) -> None:
             print(f"  {label}: share of the actions' variance left {share}, MSE to the expert's mean {mse}")
 
 
+class OracleReference(torch.nn.Module):
+    """``x_r = f_theta(x, u_e(x))``: the fit's Neural ODE one sample ahead under the expert's mean action."""
+
+    def __init__(self, model: RMBIL, expert: goal_tasks.ScriptedGoalExpert) -> None:
+        super().__init__()
+        self.model, self.expert = model, expert
+
+    def reference(self, x: torch.Tensor, deterministic: bool = True) -> torch.Tensor:
+        raw = self.model.obs_normalizer.inverse(x).double().numpy()
+        means = [self.expert.mean_action({"observation": r[:4], "achieved_goal": r[:2], "desired_goal": r[4:6]}) for r in raw]
+        u = self.model.act_normalizer(torch.as_tensor(np.stack(means), dtype=torch.float32))
+        return self.model.dynamics.step(x, u, self.model.sample_period)
+
+
+def oracle(model: RMBIL, env_id: str, seed: int) -> None:
+    from benchmarks.ablations.goal_tuning import rate
+    from benchmarks.methods.policies import flat_part
+
+    expert = goal_tasks.make_expert(env_id)
+    expert._setup(gym.make(env_id))
+    flat_part(model.policy).generator = OracleReference(model, expert)
+    with torch.no_grad():
+        out = rate(model.policy, env_id, 50, seed)
+    print(f"oracle reference: success {np.mean(out['successes']):.2f} over {len(out['successes'])} episodes")
+
+
 if __name__ == "__main__":
     probe, env_id, seed, path = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4]
     demos, held = cell_demos(env_id, 20, seed)
     model = load(path, demos)
     torch.manual_seed(seed)
-    latent(model, demos, held) if probe == "latent" else fit(model, demos, held, env_id, seed)
+    if probe == "latent":
+        latent(model, demos, held)
+    elif probe == "fit":
+        fit(model, demos, held, env_id, seed)
+    else:
+        oracle(model, env_id, seed)
