@@ -1,4 +1,5 @@
-"""Two offline probes of why RMBIL's reference misses on the mazes (issue #17; outputs in ``probes.txt``).
+"""Three probes of why RMBIL's reference misses on the mazes, two offline and one in the env (issue #17; outputs in
+``probes.txt``).
 
 ``latent``: the CVAE's KL per latent dimension on the fit's training and held-out demonstrations, and the step error
 (per state dimension, in units of the demonstrated step's spread, 1 = predicting no step) with ``z = 0`` and with
@@ -13,10 +14,11 @@ is fitted on the same demonstrations.
     PYTHONPATH=. python benchmarks/results/maze_generator_shape/probes.py latent PointMaze_UMaze-v3 0 FIT
     PYTHONPATH=. python benchmarks/results/maze_generator_shape/probes.py fit PointMaze_UMaze-v3 0 FIT
 
-``oracle``: the fit's policy with its CVAE replaced by an oracle reference, the fit's own Neural ODE stepped one
-sample from the current state under the expert's mean action, rated on 50 episodes of the tuning stream of
-``generator_tuning`` (the same stream as the tuning cells, ``TUNE_EVAL_SEED + 1000 * seed``). Success near 1 says
-the frozen controller tracking the fit's model can solve the task, so the gap is the reference's.
+``oracle`` (PointMaze's flat state ``[x, y, vx, vy, goal_x, goal_y]``): the fit's policy with its CVAE replaced by
+an oracle reference, the fit's own Neural ODE stepped one sample from the current state under the expert's mean
+action, rated on 50 episodes of the tuning stream of ``generator_tuning`` (the same stream as the tuning cells,
+``TUNE_EVAL_SEED + 1000 * seed``). Success near 1 says the frozen controller tracking the fit's model can solve the
+task, so the gap is the reference's.
 
     PYTHONPATH=. python benchmarks/results/maze_generator_shape/probes.py oracle PointMaze_UMaze-v3 101 FIT
 
@@ -34,6 +36,8 @@ import torch
 
 from benchmarks import methods as M
 from benchmarks.ablations.generator_tuning import cell_demos
+from benchmarks.ablations.goal_tuning import rate
+from benchmarks.methods.policies import flat_part
 from sb3_rmbil import RMBIL, RMBILEnsemble, goal_tasks, goals
 
 KEYS = ("observation", "achieved_goal", "desired_goal")
@@ -103,9 +107,6 @@ class OracleReference(torch.nn.Module):
 
 
 def oracle(model: RMBIL, env_id: str, seed: int) -> None:
-    from benchmarks.ablations.goal_tuning import rate
-    from benchmarks.methods.policies import flat_part
-
     expert = goal_tasks.make_expert(env_id)
     expert._setup(gym.make(env_id))
     flat_part(model.policy).generator = OracleReference(model, expert)
