@@ -5,6 +5,7 @@ Run from the repository root, one torch thread, after the base fits of ``../READ
     python benchmarks/results/cvae_one_demo/diagnosis/probes.py draw 100 2       # seed 100, draw 2: one JSON file
     python benchmarks/results/cvae_one_demo/diagnosis/probes.py compare 100 0 2  # draws 0 and 2 along both real paths
     python benchmarks/results/cvae_one_demo/diagnosis/probes.py kernel delta 0.3 # a kernel reference on seeds 100-102
+    python benchmarks/results/cvae_one_demo/diagnosis/probes.py oracle           # an oracle reference on seeds 100-102
 
 ``draw`` re-trains the CVAE of ``generator_tuning --draw d`` on the seed's base fit (the cell's loss and action R^2
 repeat), keeps the model (``../fits/draws/``, not committed) and writes ``draw_s<seed>_d<draw>.json`` here:
@@ -23,6 +24,10 @@ the distance to the data and how far the two CVAEs' references and the two polic
 ``kernel`` replaces the CVAE with a kernel-weighted demonstrated step (``delta``: ``x + sum_i w_i (x'_i - x_i)``)
 or next state (``target``: ``sum_i w_i x'_i``), with softmax weights over the 16 nearest training states of
 bandwidth ``h`` (normalized units), and rates it as a ``generator_tuning`` cell (50 episodes).
+
+``oracle`` (a later session) replaces the CVAE with the fit's own Neural ODE one sample ahead under the shipped
+TRPO expert's deterministic action, ``x_r = f_theta(x, u_e(x))``, and rates it the same way: how well the frozen
+controller and the learned model do when the reference is right.
 """
 
 from __future__ import annotations
@@ -39,7 +44,7 @@ from benchmarks.ablations.generator_tuning import base_model, cell_demos, offlin
 from benchmarks.ablations.goal_tuning import rate
 from benchmarks.methods.policies import flat_part
 from benchmarks.seeds import TUNE_EVAL_SEED, eval_seed
-from sb3_rmbil import RMBIL, diagnostics
+from sb3_rmbil import RMBIL, diagnostics, experts
 from sb3_rmbil import demos as D
 
 ENV = "Hopper-v4"
@@ -157,6 +162,32 @@ def kernel(mode: str, bandwidth: float) -> None:
     print(mode, bandwidth, "mean", f"{np.mean(list(scores.values())):.3f}")
 
 
+class OracleReference(torch.nn.Module):
+    """``x_r = f_theta(x, u_e(x))``: the fit's Neural ODE one sample ahead under the expert's deterministic action."""
+
+    def __init__(self, model: RMBIL) -> None:
+        super().__init__()
+        self.model, self.expert = model, experts.load(ENV)
+
+    def reference(self, c: torch.Tensor, deterministic: bool = True) -> torch.Tensor:
+        raw = self.model.obs_normalizer.inverse(c).numpy()
+        u = torch.as_tensor(self.expert.predict(raw, deterministic=True)[0], dtype=torch.float32)
+        return self.model.dynamics.step(c, self.model.act_normalizer(u), self.model.sample_period)
+
+
+def oracle() -> None:
+    scores = {}
+    for seed in (100, 101, 102):
+        trajs, _ = cell_demos(ENV, 1, seed)
+        model, _ = base_model(RUN, ENV, 1, seed, trajs, BASE_SETTINGS)
+        model.generator = flat_part(model.policy).generator = OracleReference(model)
+        with torch.no_grad():
+            rated = rate(model.policy, ENV, 50, seed)
+        scores[seed] = float(np.mean(D.normalize_return(ENV, np.asarray(rated["returns"]))))
+        print("oracle", seed, f"{scores[seed]:.3f}", flush=True)
+    print("oracle mean", f"{np.mean(list(scores.values())):.3f}")
+
+
 if __name__ == "__main__":
     torch.set_num_threads(1)
     what, args = sys.argv[1], sys.argv[2:]
@@ -166,5 +197,7 @@ if __name__ == "__main__":
         compare(*(int(a) for a in args))
     elif what == "kernel":
         kernel(args[0], float(args[1]))
+    elif what == "oracle":
+        oracle()
     else:
-        raise SystemExit(f"unknown probe {what!r}: draw, compare or kernel")
+        raise SystemExit(f"unknown probe {what!r}: draw, compare, kernel or oracle")
