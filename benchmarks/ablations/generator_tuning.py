@@ -121,13 +121,19 @@ def with_fresh_generator(base: RMBIL, overrides: dict[str, Any], seed: int, draw
     return model
 
 
+def state_pairs(model: RMBIL, trajs: Sequence[types.Trajectory]) -> tuple[torch.Tensor, torch.Tensor, np.ndarray]:
+    """The raw states ``x_t`` and ``x_{t+1}`` of ``trajs`` as ``model``'s flat state (a goal task's observation and
+    goal), on its device, and the actions between them."""
+    flat, _ = goals.flatten_demonstrations(trajs, None, flat_model=False)
+    obs = torch.as_tensor(np.concatenate([t.obs[:-1] for t in flat]), dtype=torch.float32, device=model.device)
+    nxt = torch.as_tensor(np.concatenate([t.obs[1:] for t in flat]), dtype=torch.float32, device=model.device)
+    return obs, nxt, np.concatenate([t.acts for t in flat])
+
+
 @torch.no_grad()
 def offline_scores(model: RMBIL, held: Sequence[types.Trajectory]) -> dict[str, float]:
     """Reference error and action agreement of ``model`` on held-out demonstrations (see the module docstring)."""
-    flat, _ = goals.flatten_demonstrations(held, None, flat_model=False)
-    obs = torch.as_tensor(np.concatenate([t.obs[:-1] for t in flat]), dtype=torch.float32, device=model.device)
-    nxt = torch.as_tensor(np.concatenate([t.obs[1:] for t in flat]), dtype=torch.float32, device=model.device)
-    acts = np.concatenate([t.acts for t in flat])
+    obs, nxt, acts = state_pairs(model, held)
     x, x_next = model.obs_normalizer(obs), model.obs_normalizer(nxt)
     ref = model.generator.reference(x, deterministic=True)
     pred = flat_part(model.policy)(obs, deterministic=True).cpu().numpy()  # the deployed policy, before SB3's clip

@@ -35,10 +35,10 @@ import numpy as np
 import torch
 
 from benchmarks import methods as M
-from benchmarks.ablations.generator_tuning import cell_demos
+from benchmarks.ablations.generator_tuning import cell_demos, state_pairs
 from benchmarks.ablations.goal_tuning import rate
 from benchmarks.methods.policies import flat_part
-from sb3_rmbil import RMBIL, RMBILEnsemble, goal_tasks, goals
+from sb3_rmbil import RMBIL, RMBILEnsemble, goal_tasks
 
 KEYS = ("observation", "achieved_goal", "desired_goal")
 
@@ -53,9 +53,8 @@ def load(path: str, demos: list) -> RMBIL:
 def latent(model: RMBIL, demos: list, held: list) -> None:
     g = model.generator
     for name, trajs in (("train", demos), ("held", held)):
-        flat, _ = goals.flatten_demonstrations(trajs, None, flat_model=False)
-        c = model.obs_normalizer(torch.as_tensor(np.concatenate([t.obs[:-1] for t in flat]), dtype=torch.float32))
-        x = model.obs_normalizer(torch.as_tensor(np.concatenate([t.obs[1:] for t in flat]), dtype=torch.float32))
+        obs, nxt, _ = state_pairs(model, trajs)
+        c, x = model.obs_normalizer(obs), model.obs_normalizer(nxt)
         with torch.no_grad():
             mu, logvar = g.encode(x, c)
             kl = 0.5 * (mu**2 + logvar.exp() - 1 - logvar).mean(0)
