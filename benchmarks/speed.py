@@ -152,7 +152,7 @@ def time_phases(preset: str, repeats: int) -> dict[str, dict[str, float]]:
         return run
 
     def generator_step() -> None:
-        loss, _, _ = model.generator.loss(data.states[batch + 1], data.states[batch], cfg.kl_weight)
+        loss, _, _ = model.generator.loss(data.states[batch + 1], data.states[batch], cfg.kl_weight, data.actions[batch])
         loss.backward()
 
     ceilings = {

@@ -35,7 +35,7 @@ from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 
 from sb3_rmbil.controller import NDIController
-from sb3_rmbil.generator import CVAEEnsemble, CVAEGenerator
+from sb3_rmbil.generator import Generator
 from sb3_rmbil.normalization import Normalizer
 from sb3_rmbil.registry import Registry
 
@@ -182,8 +182,8 @@ class RMBILPolicy(FiniteObservationPolicy):
         observation_space: A 1-D ``Box``.
         action_space: A 1-D ``Box``.
         controller: The trained (robust) NDI controller.
-        generator: The trained CVAE (only its decoder is used), or a :class:`~sb3_rmbil.generator.CVAEEnsemble`
-            (the mean of its members' references).
+        generator: The trained CVAE (only its decoder is used), a :class:`~sb3_rmbil.generator.ReachableGenerator`,
+            or a :class:`~sb3_rmbil.generator.CVAEEnsemble` (the mean of its members' references).
         obs_normalizer: State normalization.
         act_normalizer: Action normalization.
         gain: ``K_n`` at inference, scalar or per state dimension.
@@ -202,7 +202,7 @@ class RMBILPolicy(FiniteObservationPolicy):
         observation_space: spaces.Box,
         action_space: spaces.Box,
         controller: NDIController,
-        generator: CVAEGenerator | CVAEEnsemble,
+        generator: Generator,
         obs_normalizer: Normalizer,
         act_normalizer: Normalizer,
         gain: float | Sequence[float] = 0.1,

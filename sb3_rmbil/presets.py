@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from sb3_rmbil.dynamics import DYNAMICS_STRUCTURES, SOLVERS
+from sb3_rmbil.generator import GENERATORS
 from sb3_rmbil.networks import ACTIVATIONS
 from sb3_rmbil.noise_injection import NOISE_MODES, NOISE_TARGETS
 from sb3_rmbil.registry import Registry
@@ -52,7 +53,11 @@ class RMBILConfig:
         dynamics_hidden: Hidden widths of ``f_theta``.
         dynamics_structure: ``"mlp"`` (the paper) or ``"input_affine"`` (``a(x) + G(x) u``).
         controller_hidden: Hidden widths of ``pi_phi``.
-        generator_hidden: Hidden widths of the CVAE encoder and decoder.
+        generator_hidden: Hidden widths of the CVAE encoder and decoder (of the action network with
+            ``generator_kind="reachable"``).
+        generator_kind: The reference generator (see ``sb3_rmbil.generator.GENERATORS``): ``"cvae"`` (the paper) or
+            ``"reachable"`` (beyond it: the Neural ODE one sample ahead under an action a network proposes, trained
+            on the demonstrated actions and next states; ``latent_dim`` and ``kl_weight`` then do nothing).
         activation: Hidden activation of all networks.
         latent_dim: Size of the CVAE latent ``z``.
         solver: torchdiffeq method (see ``sb3_rmbil.dynamics.SOLVERS``).
@@ -119,6 +124,7 @@ class RMBILConfig:
     dynamics_structure: str = "mlp"
     controller_hidden: tuple[int, ...] = (320, 320)
     generator_hidden: tuple[int, ...] = (320, 320)
+    generator_kind: str = "cvae"
     activation: str = "elu"
     latent_dim: int = 8
     solver: str = "rk4"
@@ -167,6 +173,7 @@ class RMBILConfig:
         SOLVERS.check(self.solver)
         ACTIVATIONS.check(self.activation)
         DYNAMICS_STRUCTURES.check(self.dynamics_structure)
+        GENERATORS.check(self.generator_kind)
         NOISE_MODES.check(self.noise_mode)
         NOISE_TARGETS.check(self.noise_target)
         TOL_UNITS.check(self.tol_unit)
@@ -239,6 +246,7 @@ ARCHITECTURE_FIELDS: tuple[str, ...] = (
     "dynamics_structure",
     "controller_hidden",
     "generator_hidden",
+    "generator_kind",
     "activation",
     "latent_dim",
     "generator_members",

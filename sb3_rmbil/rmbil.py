@@ -42,7 +42,7 @@ from sb3_rmbil.dataset import (
     validate_demonstrations,
 )
 from sb3_rmbil.dynamics import ActuatedNeuralODE
-from sb3_rmbil.generator import CVAEEnsemble, CVAEGenerator
+from sb3_rmbil.generator import Generator, make_generator, set_statistics
 from sb3_rmbil.model_file import ModelFileMixin
 from sb3_rmbil.noise_injection import StateNoiseInjection
 from sb3_rmbil.normalization import Normalizer
@@ -160,8 +160,17 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
             static_dims=goals.goal_dim(self.goal_space) if self.goal_space is not None else 0,
         ).to(self.device)
         self.controller = NDIController(n, m, cfg.controller_hidden, cfg.activation, cfg.gain).to(self.device)
-        cvaes = [CVAEGenerator(n, cfg.latent_dim, cfg.generator_hidden, cfg.activation) for _ in range(cfg.generator_members)]
-        self.generator: CVAEGenerator | CVAEEnsemble = (cvaes[0] if len(cvaes) == 1 else CVAEEnsemble(cvaes)).to(self.device)
+        self.generator: Generator = make_generator(
+            cfg.generator_kind,
+            cfg.generator_members,
+            n,
+            m,
+            self.dynamics,
+            self.sample_period,
+            cfg.generator_hidden,
+            cfg.activation,
+            cfg.latent_dim,
+        ).to(self.device)
         self._policy = RMBILPolicy(
             self.observation_space,
             self.action_space,
@@ -231,9 +240,7 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
             ]
         )
         step_std = steps.std(dim=0, unbiased=False).clamp_min(1e-3)
-        for cvae in self.generator.modules():
-            if isinstance(cvae, CVAEGenerator):
-                cvae.step_scale.copy_(step_std)
+        set_statistics(self.generator, step_std, self.normalized_action_bounds())
         self.controller.step_scale.copy_(step_std)
         if self.config.time_unit == "sample":
             self.dynamics.output_scale.copy_(step_std)
@@ -375,8 +382,10 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
             return self._run(self._controller_phase("robust", n_epochs, cfg.robust_tol, noise), progress_bar)
 
     def train_generator(self, n_epochs: int | None = None, progress_bar: bool = True) -> PhaseResult:
-        """Trains the CVAE on consecutive state pairs with the loss of Eq. (20); with ``generator_members > 1`` every
-        member on the same batches, each with its own loss (:meth:`~sb3_rmbil.generator.CVAEEnsemble.loss`)."""
+        """Trains the generator on consecutive state pairs: the CVAE with the loss of Eq. (20), or the reachable
+        generator (``generator_kind="reachable"``) on the next states through the frozen Neural ODE and the
+        demonstrated actions; with ``generator_members > 1`` every member on the same batches, each with its own loss
+        (:meth:`~sb3_rmbil.generator.CVAEEnsemble.loss`)."""
         data, cfg = self._require_data(), self.config
 
         def reference_error(batch: torch.Tensor, _: torch.Generator) -> torch.Tensor:
@@ -392,7 +401,7 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
                 condition = condition + noise_scale * torch.randn(
                     condition.shape, generator=self._torch_gen, device=self.device
                 )
-            loss, _, _ = self.generator.loss(data.states[batch + 1], condition, cfg.kl_weight)
+            loss, _, _ = self.generator.loss(data.states[batch + 1], condition, cfg.kl_weight, data.actions[batch])
             if cfg.generator_action_consistency > 0:
                 loss = loss + cfg.generator_action_consistency * self._policy_action_mse(batch, bounds)
             return loss
@@ -409,7 +418,7 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
             weight_decay=cfg.generator_weight_decay,
             validation=self._validation(reference_error, pairs=True),
         )
-        with frozen([self.controller]):
+        with frozen([self.controller, self.dynamics]):  # the reachable generator steps the model
             return self._run(phase, progress_bar)
 
     def _policy_action_mse(self, batch: torch.Tensor, bounds: tuple[torch.Tensor, torch.Tensor] | None) -> torch.Tensor:

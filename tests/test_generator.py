@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from sb3_rmbil.generator import CVAEEnsemble, CVAEGenerator
+from sb3_rmbil.dynamics import ActuatedNeuralODE
+from sb3_rmbil.generator import CVAEEnsemble, CVAEGenerator, ReachableGenerator
 
 
 def test_kl_term_matches_torch_distributions() -> None:
@@ -66,3 +67,22 @@ def test_ensemble_refuses_no_members_or_mixed_sizes() -> None:
         CVAEEnsemble([])
     with pytest.raises(ValueError, match="share"):
         CVAEEnsemble([CVAEGenerator(3, latent_dim=2, hidden=(8,)), CVAEGenerator(3, latent_dim=4, hidden=(8,))])
+
+
+def test_reachable_reference_is_the_model_step_under_the_clamped_action() -> None:
+    torch.manual_seed(0)
+    dynamics = ActuatedNeuralODE(3, 2, hidden=(16,))
+    gen = ReachableGenerator(3, 2, dynamics, sample_period=0.1, hidden=(16,))
+    gen.action_low.fill_(-0.01)
+    gen.action_high.fill_(0.01)
+    c = torch.randn(6, 3)
+    u = gen.action(c)
+    assert torch.all(u.abs() <= 0.01) and torch.any(gen.action_net(c).abs() > 0.01)
+    torch.testing.assert_close(gen.reference(c), dynamics.step(c, u, 0.1))
+    assert all(name.startswith("action_net.") for name, _ in gen.named_parameters())  # the model is not its own
+    _, _, action_error = gen.loss(torch.randn(6, 3), c, actions=torch.zeros(6, 2))
+    assert action_error > 0
+    with pytest.raises(ValueError, match="pass actions"):
+        gen.loss(torch.randn(6, 3), c)
+    with pytest.raises(ValueError, match="kind"):
+        CVAEEnsemble([gen, CVAEGenerator(3, latent_dim=1, hidden=(8,))])

@@ -105,9 +105,9 @@ def test_generator_noise_does_not_perturb_the_goal(fetch_model: RMBIL, monkeypat
     conditions = []
     original = model.generator.loss
 
-    def spy(x: torch.Tensor, c: torch.Tensor, kl_weight: float = 1.0):
+    def spy(x: torch.Tensor, c: torch.Tensor, kl_weight: float = 1.0, actions: torch.Tensor | None = None):
         conditions.append(c.detach().clone())
-        return original(x, c, kl_weight)
+        return original(x, c, kl_weight, actions)
 
     monkeypatch.setattr(model.generator, "loss", spy)
     model.train_generator(1, progress_bar=False)

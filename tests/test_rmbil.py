@@ -18,6 +18,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_rmbil import RMBIL
+from sb3_rmbil.generator import ReachableGenerator
 from tests import input_affine
 
 FAST = dict(preset="tiny", horizon=4, dynamics_epochs=2, controller_epochs=1, robust_epochs=1, generator_epochs=1)
@@ -363,6 +364,41 @@ def test_generator_members_train_an_ensemble_of_cvaes_that_save_and_load(demos, 
     )
     with pytest.raises(ValueError, match="generator_members"):
         RMBIL(demos, **{**FAST, "generator_members": 0})
+
+
+def test_the_reachable_generator_learns_the_actions_through_the_frozen_model_and_saves_once(demos, tmp_path) -> None:
+    model = RMBIL(demos, rng=np.random.default_rng(3), **{**FAST, "generator_kind": "reachable"})
+    gen = model.generator
+    assert isinstance(gen, ReachableGenerator) and gen.dynamics is model.dynamics
+    torch.testing.assert_close(gen.step_scale, model.controller.step_scale)
+    low, high = model.normalized_action_bounds()
+    torch.testing.assert_close(gen.action_low, low)
+    torch.testing.assert_close(gen.action_high, high)
+    model.train_dynamics(progress_bar=False)
+    model.train_controller(progress_bar=False)
+    data = model._require_data()
+    x, acts = data.states[data.pairs], data.actions[data.pairs]
+
+    def action_error() -> float:
+        with torch.no_grad():
+            return float(torch.mean((gen.action(x) - acts) ** 2))
+
+    before, dynamics_before = action_error(), [p.clone() for p in model.dynamics.parameters()]
+    model.train_generator(10, progress_bar=False)
+    assert action_error() < 0.5 * before
+    assert all(torch.equal(a, b) for a, b in zip(dynamics_before, model.dynamics.parameters(), strict=True))
+    with torch.no_grad():  # the reference is the model one sample ahead under the proposed action
+        torch.testing.assert_close(gen.reference(x), model.dynamics.step(x, gen.action(x), model.sample_period))
+    assert not any(k.startswith("_dynamics") or "dynamics" in k for k in gen.state_dict())  # the model is saved once
+    obs = np.asarray(demos[0].obs[:4], np.float32)
+    model.save(tmp_path / "m.zip")
+    loaded = RMBIL.load(tmp_path / "m.zip")
+    assert loaded.config.generator_kind == "reachable" and loaded.generator.dynamics is loaded.dynamics
+    np.testing.assert_array_equal(
+        loaded.policy.predict(obs, deterministic=True)[0], model.policy.predict(obs, deterministic=True)[0]
+    )
+    with pytest.raises(ValueError, match="generator kind 'vae'"):
+        RMBIL(demos, **{**FAST, "generator_kind": "vae"})
 
 
 def test_windows_per_epoch_fixes_the_cost_of_an_epoch(demos) -> None:

@@ -41,7 +41,7 @@ from benchmarks.ablations.goal_tuning import kind_suffix, learner_settings, rate
 from benchmarks.harness.cells import demo_indices, load_demos, n_shipped
 from benchmarks.methods.policies import flat_part
 from sb3_rmbil import RMBIL, goals
-from sb3_rmbil.generator import CVAEEnsemble, CVAEGenerator
+from sb3_rmbil.generator import CVAEEnsemble, make_generator, set_statistics
 
 #: Held-out demonstrations scored offline per cell (the first ones not trained on).
 HELDOUT_DEMOS = 30
@@ -84,22 +84,23 @@ def base_model(
 
 
 def with_fresh_generator(base: RMBIL, overrides: dict[str, Any], seed: int, draw: int = 0) -> RMBIL:
-    """A copy of ``base`` with ``overrides`` whose CVAE is re-initialized, ready to train.
+    """A copy of ``base`` with ``overrides`` whose generator is re-initialized, ready to train.
 
     Draw 0 seeds the initial weights with ``seed`` and keeps ``base``'s batch draws; draw ``d > 0`` seeds both from
-    ``(seed, d)``, another sample of the CVAE's training noise on the same Neural ODE and controller. An override of
-    ``generator_members`` (which :meth:`~sb3_rmbil.RMBIL.with_settings` refuses, since it shapes a network) builds
-    that many fresh CVAEs, averaged as a :class:`~sb3_rmbil.generator.CVAEEnsemble`; ``generator_hidden`` and
-    ``latent_dim`` give the fresh CVAEs another shape.
+    ``(seed, d)``, another sample of the generator's training noise on the same Neural ODE and controller. An override
+    of ``generator_members`` (which :meth:`~sb3_rmbil.RMBIL.with_settings` refuses, since it shapes a network) builds
+    that many fresh generators, averaged as a :class:`~sb3_rmbil.generator.CVAEEnsemble`; ``generator_hidden``,
+    ``latent_dim`` and ``generator_kind`` give them another shape or kind (``"reachable"``: the base's Neural ODE
+    under a learned action).
     """
     overrides = dict(overrides)
-    # the CVAE's own shape, which with_settings refuses because it shapes a trained network; the CVAE is new here
+    # the generator's own shape, which with_settings refuses because it shapes a trained network; the generator is new
     shape = dict(
         generator_members=overrides.pop("generator_members", base.config.generator_members),
         generator_hidden=tuple(overrides.pop("generator_hidden", base.config.generator_hidden)),
         latent_dim=overrides.pop("latent_dim", base.config.latent_dim),
+        generator_kind=overrides.pop("generator_kind", base.config.generator_kind),
     )
-    members = shape["generator_members"]
     dataclasses.replace(base.config, **shape)  # validates the shape before any work
     if draw < 0:
         raise ValueError(f"draw must be >= 0, got {draw}.")
@@ -109,15 +110,21 @@ def with_fresh_generator(base: RMBIL, overrides: dict[str, Any], seed: int, draw
     old = model.generator
     # the demonstrations' step spread, as set_demonstrations set it
     step_scale = (old.members[0] if isinstance(old, CVAEEnsemble) else old).step_scale.clone()
-    cvaes = [
-        CVAEGenerator(old.state_dim, shape["latent_dim"], shape["generator_hidden"], model.config.activation)
-        for _ in range(members)
-    ]
-    for cvae in cvaes:
-        cvae.step_scale.copy_(step_scale)
+    fresh = make_generator(
+        shape["generator_kind"],
+        shape["generator_members"],
+        old.state_dim,
+        model.action_space.shape[0],
+        model.dynamics,
+        model.sample_period,
+        shape["generator_hidden"],
+        model.config.activation,
+        shape["latent_dim"],
+    ).to(model.device)
+    set_statistics(fresh, step_scale, model.normalized_action_bounds())
     model.config = dataclasses.replace(model.config, **shape)
     # the model trains the generator it holds, and its policy tracks the references of the one it holds
-    model.generator = flat_part(model.policy).generator = (cvaes[0] if members == 1 else CVAEEnsemble(cvaes)).to(model.device)
+    model.generator = flat_part(model.policy).generator = fresh
     return model
 
 

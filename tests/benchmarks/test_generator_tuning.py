@@ -104,6 +104,27 @@ def test_a_fresh_generator_of_another_shape_on_the_same_fit(tmp_path: Path) -> N
         generator_tuning.with_fresh_generator(model, {"latent_dim": 0}, 7)
 
 
+def test_a_fresh_reachable_generator_on_the_same_fit_steps_its_neural_ode(tmp_path: Path) -> None:
+    from sb3_rmbil import RMBIL, demos
+    from sb3_rmbil.generator import ReachableGenerator
+
+    model = RMBIL(demos.load("Pendulum-v1", 2), preset="tiny", windows_per_epoch=256)
+    model.generator.step_scale.fill_(0.5)
+    reach = generator_tuning.with_fresh_generator(model, {"generator_kind": "reachable"}, 7)
+    gen = reach.generator
+    assert isinstance(gen, ReachableGenerator) and gen.dynamics is reach.dynamics and reach.policy.generator is gen
+    assert reach.config.generator_kind == "reachable" and model.config.generator_kind == "cvae"  # base untouched
+    assert torch.all(gen.step_scale == 0.5)
+    torch.testing.assert_close(gen.action_high, reach.normalized_action_bounds()[1])
+    reach.train_generator(n_epochs=1, progress_bar=False)
+    reach.save(tmp_path / "reach.zip")
+    loaded = RMBIL.load(tmp_path / "reach.zip")
+    obs = np.zeros((1, model.observation_space.shape[0]), dtype=np.float32)
+    np.testing.assert_array_equal(
+        loaded.policy.predict(obs, deterministic=True)[0], reach.policy.predict(obs, deterministic=True)[0]
+    )
+
+
 def test_deterministic_demonstrations_get_their_own_base_fit_and_cell(tmp_path: Path) -> None:
     common = ["--env", "Pendulum-v1", "--demos", "2", "--seeds", "100", "--episodes", "1", "--out", str(tmp_path)]
     for kind in ("stochastic", "deterministic"):
