@@ -213,7 +213,7 @@ class ReachableGenerator(nn.Module):
 
 
 #: Any generator a policy can track: one CVAE, one reachable generator, or an ensemble of either.
-Generator = Union[CVAEGenerator, "ReachableGenerator", CVAEEnsemble]
+Generator = Union[CVAEGenerator, ReachableGenerator, CVAEEnsemble]
 
 #: The kinds of reference generator (``generator_kind``): the paper's CVAE, or the reachable generator.
 GENERATORS: Registry[type[nn.Module]] = Registry("generator kind", {"cvae": CVAEGenerator, "reachable": ReachableGenerator})

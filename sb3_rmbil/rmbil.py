@@ -9,7 +9,8 @@ The trainer learns from expert state-action trajectories alone, with no interact
    states (``sb3_rmbil.controller``, Prop. 3.1).
 3. **Robust refinement** (phase 3): the same with Gaussian noise ``sigma_x`` on the internal state
    (``sb3_rmbil.noise_injection``, Prop. 3.2). ``sigma_x = 0`` gives MBIL.
-4. **CVAE generator**: proposes the next reference state (``sb3_rmbil.generator``, Eq. (20)).
+4. **CVAE generator**: proposes the next reference state (``sb3_rmbil.generator``, Eq. (20)); beyond the paper,
+   ``generator_kind="reachable"`` proposes the Neural ODE's next state under a learned action instead.
 
 Its :attr:`RMBIL.policy` is an SB3 policy running decoder + controller only (``sb3_rmbil.policies``).
 """
