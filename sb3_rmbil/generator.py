@@ -16,7 +16,7 @@ one the learned model can reach in one step. :data:`GENERATORS` names both.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Union
+from typing import TYPE_CHECKING
 
 import torch
 from torch import nn
@@ -213,7 +213,7 @@ class ReachableGenerator(nn.Module):
 
 
 #: Any generator a policy can track: one CVAE, one reachable generator, or an ensemble of either.
-Generator = Union[CVAEGenerator, ReachableGenerator, CVAEEnsemble]
+Generator = CVAEGenerator | ReachableGenerator | CVAEEnsemble
 
 #: The kinds of reference generator (``generator_kind``): the paper's CVAE, or the reachable generator.
 GENERATORS: Registry[type[nn.Module]] = Registry("generator kind", {"cvae": CVAEGenerator, "reachable": ReachableGenerator})
