@@ -15,12 +15,13 @@ one the learned model can reach in one step. :data:`GENERATORS` names both.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
 import torch
 from torch import nn
 
+from sb3_rmbil.controller import clamp_actions
 from sb3_rmbil.networks import mlp
 from sb3_rmbil.registry import Registry
 
@@ -180,7 +181,7 @@ class ReachableGenerator(nn.Module):
 
     def action(self, c: torch.Tensor) -> torch.Tensor:
         """``a_psi(c)``: the proposed action in normalized units, clamped to the actuator bounds."""
-        return torch.maximum(torch.minimum(self.action_net(c), self.action_high), self.action_low)
+        return clamp_actions(self.action_net(c), (self.action_low, self.action_high))
 
     def reference(self, c: torch.Tensor, deterministic: bool = True) -> torch.Tensor:
         """Proposes ``x_r(t+1) = f_theta(c, a_psi(c))`` (``deterministic`` is accepted for the common interface)."""
@@ -206,7 +207,7 @@ class ReachableGenerator(nn.Module):
         if actions is None:
             raise ValueError("A reachable generator learns the demonstrated actions: pass actions to loss().")
         raw = self.action_net(c)  # the action term sees the unclamped output, so it has a gradient beyond a bound
-        u = torch.maximum(torch.minimum(raw, self.action_high), self.action_low)
+        u = clamp_actions(raw, (self.action_low, self.action_high))
         recon = 0.5 * (((x - self.dynamics.step(c, u, self.sample_period)) / self.step_scale) ** 2).sum(-1).mean()
         action_error = 0.5 * ((raw - actions) ** 2).sum(-1).mean()
         return recon + action_error, recon, action_error
@@ -215,8 +216,34 @@ class ReachableGenerator(nn.Module):
 #: Any generator a policy can track: one CVAE, one reachable generator, or an ensemble of either.
 Generator = CVAEGenerator | ReachableGenerator | CVAEEnsemble
 
-#: The kinds of reference generator (``generator_kind``): the paper's CVAE, or the reachable generator.
-GENERATORS: Registry[type[nn.Module]] = Registry("generator kind", {"cvae": CVAEGenerator, "reachable": ReachableGenerator})
+
+def _cvae(
+    state_dim: int,
+    action_dim: int,
+    dynamics: ActuatedNeuralODE,
+    sample_period: float,
+    hidden: Sequence[int],
+    activation: str,
+    latent_dim: int,
+) -> CVAEGenerator:
+    return CVAEGenerator(state_dim, latent_dim, hidden, activation)
+
+
+def _reachable(
+    state_dim: int,
+    action_dim: int,
+    dynamics: ActuatedNeuralODE,
+    sample_period: float,
+    hidden: Sequence[int],
+    activation: str,
+    latent_dim: int,
+) -> ReachableGenerator:
+    return ReachableGenerator(state_dim, action_dim, dynamics, sample_period, hidden, activation)
+
+
+#: The kinds of reference generator (``generator_kind``): the paper's CVAE, or the reachable generator. Each entry
+#: builds one fresh generator from the arguments of :func:`make_generator` (those it does not use are ignored).
+GENERATORS: Registry[Callable[..., nn.Module]] = Registry("generator kind", {"cvae": _cvae, "reachable": _reachable})
 
 
 def make_generator(
@@ -246,13 +273,8 @@ def make_generator(
     Raises:
         ValueError: For an unknown kind.
     """
-    GENERATORS.check(kind)
-    if kind == "cvae":
-        parts = [CVAEGenerator(state_dim, latent_dim, hidden, activation) for _ in range(members)]
-    else:
-        parts = [
-            ReachableGenerator(state_dim, action_dim, dynamics, sample_period, hidden, activation) for _ in range(members)
-        ]
+    build = GENERATORS.get(kind)
+    parts = [build(state_dim, action_dim, dynamics, sample_period, hidden, activation, latent_dim) for _ in range(members)]
     return parts[0] if members == 1 else CVAEEnsemble(parts)
 
 

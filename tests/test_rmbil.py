@@ -389,7 +389,7 @@ def test_the_reachable_generator_learns_the_actions_through_the_frozen_model_and
     assert all(torch.equal(a, b) for a, b in zip(dynamics_before, model.dynamics.parameters(), strict=True))
     with torch.no_grad():  # the reference is the model one sample ahead under the proposed action
         torch.testing.assert_close(gen.reference(x), model.dynamics.step(x, gen.action(x), model.sample_period))
-    assert not any(k.startswith("_dynamics") or "dynamics" in k for k in gen.state_dict())  # the model is saved once
+    assert not any("dynamics" in k for k in gen.state_dict())  # the model is saved once
     obs = np.asarray(demos[0].obs[:4], np.float32)
     model.save(tmp_path / "m.zip")
     loaded = RMBIL.load(tmp_path / "m.zip")
