@@ -16,7 +16,7 @@ one the learned model can reach in one step. :data:`GENERATORS` names both.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import torch
 from torch import nn
@@ -217,32 +217,25 @@ class ReachableGenerator(nn.Module):
 Generator = CVAEGenerator | ReachableGenerator | CVAEEnsemble
 
 
-def _cvae(
-    state_dim: int,
-    action_dim: int,
-    dynamics: ActuatedNeuralODE,
-    sample_period: float,
-    hidden: Sequence[int],
-    activation: str,
-    latent_dim: int,
-) -> CVAEGenerator:
+def _cvae(*, state_dim: int, hidden: Sequence[int], activation: str, latent_dim: int, **_: Any) -> CVAEGenerator:
     return CVAEGenerator(state_dim, latent_dim, hidden, activation)
 
 
 def _reachable(
+    *,
     state_dim: int,
     action_dim: int,
     dynamics: ActuatedNeuralODE,
     sample_period: float,
     hidden: Sequence[int],
     activation: str,
-    latent_dim: int,
+    **_: Any,
 ) -> ReachableGenerator:
     return ReachableGenerator(state_dim, action_dim, dynamics, sample_period, hidden, activation)
 
 
 #: The kinds of reference generator (``generator_kind``): the paper's CVAE, or the reachable generator. Each entry
-#: builds one fresh generator from the arguments of :func:`make_generator` (those it does not use are ignored).
+#: builds one fresh generator from the keyword arguments of :func:`make_generator`, ignoring those it does not use.
 GENERATORS: Registry[Callable[..., nn.Module]] = Registry("generator kind", {"cvae": _cvae, "reachable": _reachable})
 
 
@@ -274,7 +267,16 @@ def make_generator(
         ValueError: For an unknown kind.
     """
     build = GENERATORS.get(kind)
-    parts = [build(state_dim, action_dim, dynamics, sample_period, hidden, activation, latent_dim) for _ in range(members)]
+    args = dict(
+        state_dim=state_dim,
+        action_dim=action_dim,
+        dynamics=dynamics,
+        sample_period=sample_period,
+        hidden=hidden,
+        activation=activation,
+        latent_dim=latent_dim,
+    )
+    parts = [build(**args) for _ in range(members)]
     return parts[0] if members == 1 else CVAEEnsemble(parts)
 
 
