@@ -80,6 +80,18 @@ def summarize_demos(config: HarnessConfig) -> dict[str, Path]:
     cells = _cells(root)
     if not cells:
         return {}
+    return write_demos_summaries(cells, root, _gail_infos(config))
+
+
+def write_demos_summaries(
+    cells: Sequence[dict[str, Any]], root: Path, gail_infos: Sequence[dict[str, Any]] = ()
+) -> dict[str, Path]:
+    """The summaries of :func:`summarize_demos` from the given cells, written under ``root`` (replaced if present:
+    they are derived from the cells), plus ``gail_curve.png`` when GAIL fit infos are given.
+
+    Returns:
+        Paths of the summary files.
+    """
     records = []
     for c in cells:
         for variant, res in c["variants"].items():
@@ -104,16 +116,15 @@ def summarize_demos(config: HarnessConfig) -> dict[str, Path]:
                 )
     paths = dict(csv=root / "returns.csv", table=root / "table.md", plot=root / "plot.png")
     replace_file(paths["csv"], to_csv(records))
-    rows = aggregate(cells, records, group=("env_id", "variant", "n_demos"))
+    rows = aggregate(list(cells), records, group=("env_id", "variant", "n_demos"))
     replace_file(paths["table"], demos_markdown(rows))
     plotting.plot_demos(rows, paths["plot"])
     if any("success_mean" in r for r in rows):
         paths["success_plot"] = root / "success.png"
         plotting.plot_demos([r for r in rows if "success_mean" in r], paths["success_plot"], metric="success")
-    gail = _gail_infos(config)
-    if gail:
+    if gail_infos:
         paths["gail_curve"] = root / "gail_curve.png"
-        plotting.plot_gail_curves(gail, demos.normalize_return, paths["gail_curve"])
+        plotting.plot_gail_curves(gail_infos, demos.normalize_return, paths["gail_curve"])
     return paths
 
 
