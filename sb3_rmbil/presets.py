@@ -106,7 +106,8 @@ class RMBILConfig:
         windows_per_epoch: If set, an epoch is this many windows drawn with replacement, so its cost does not depend
             on the amount of data; None (the paper) makes an epoch one pass over all windows.
         max_grad_norm: Gradient-norm clipping of every phase, or None for none.
-        validation_fraction: Share of the demonstrations held out (whole trajectories; the tail of a single one) to
+        validation_fraction: Share of each demonstration's steps held out (its tail; a trajectory whose head or
+            tail would be shorter than ``horizon`` steps stays whole in training, :func:`~sb3_rmbil.dataset.split_heldout`) to
             measure each phase's loss on data it does not train on. 0 (the paper) trains on everything.
         patience: With held-out data, stop a phase after this many epochs without a held-out improvement, and keep
             the weights of its best held-out epoch (also at the epoch cap); 0 turns early stopping off.
