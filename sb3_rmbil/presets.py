@@ -106,9 +106,9 @@ class RMBILConfig:
         windows_per_epoch: If set, an epoch is this many windows drawn with replacement, so its cost does not depend
             on the amount of data; None (the paper) makes an epoch one pass over all windows.
         max_grad_norm: Gradient-norm clipping of every phase, or None for none.
-        validation_fraction: Share of each demonstration's steps held out (its tail; a trajectory whose head or
-            tail would be shorter than ``horizon`` steps stays whole in training, :func:`~sb3_rmbil.dataset.split_heldout`) to
-            measure each phase's loss on data it does not train on. 0 (the paper) trains on everything.
+        validation_fraction: Share of each demonstration's steps held out, its tail, to measure each phase's loss
+            on data it does not train on (:func:`~sb3_rmbil.dataset.split_heldout`; a demonstration whose head or
+            tail would be shorter than ``horizon`` stays whole in training). 0 (the paper) trains on everything.
         patience: With held-out data, stop a phase after this many epochs without a held-out improvement, and keep
             the weights of its best held-out epoch (also at the epoch cap); 0 turns early stopping off.
         min_improvement: Relative decrease of the held-out loss that counts as an improvement for ``patience``.
