@@ -19,8 +19,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from benchmarks.experiments.demos import write_demos_summaries
-from benchmarks.harness.storage import env_tag, read_json
+from benchmarks.experiments.demos import demos_cells_dir, write_demos_summaries
+from benchmarks.harness.storage import read_json
 
 
 class Source(NamedTuple):
@@ -46,7 +46,7 @@ def combined_cells(sources: Sequence[Source]) -> list[dict[str, Any]]:
     """
     cells, seen = [], {}
     for src in sources:
-        folder = Path(src.run) / "demos" / "cells" / env_tag(src.env_id) / src.method
+        folder = demos_cells_dir(src.run, src.env_id, src.method)
         paths = sorted(folder.glob("n*_s*.json"))
         if not paths:
             raise FileNotFoundError(f"No demos cells in {folder}: check the run folder, the env id and the method.")

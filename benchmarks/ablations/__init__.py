@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks import methods as M
+from benchmarks.experiments.demos import demos_cells_dir
 from benchmarks.harness.storage import env_tag
 from sb3_rmbil import demos
 
@@ -25,7 +26,7 @@ def harness_returns(run: Path, env_id: str, cell: str) -> dict[str, float]:
     Raises:
         FileNotFoundError: If the run has no such cell.
     """
-    path = run / "demos" / "cells" / env_tag(env_id) / "rmbil" / f"{cell}.json"
+    path = demos_cells_dir(run, env_id, "rmbil") / f"{cell}.json"
     variants = json.loads(path.read_text())["variants"]
     return {k: float(np.mean(demos.normalize_return(env_id, np.asarray(v["returns"])))) for k, v in variants.items()}
 

@@ -19,9 +19,14 @@ from benchmarks.seeds import DEMOS_EVAL_SEED
 from sb3_rmbil import demos
 
 
+def demos_cells_dir(run_dir: Path, env_id: str, method: str) -> Path:
+    """Folder of one method's cells on one env in a run's demonstrations sweep (``n<demos>_s<seed>.json`` files)."""
+    return Path(run_dir) / "demos" / "cells" / env_tag(env_id) / method
+
+
 def demos_cell_path(config: HarnessConfig, env_id: str, method: str, n_demos: int, seed: int) -> Path:
     """File of one cell of the demonstrations sweep."""
-    return config.run_dir / "demos" / "cells" / env_tag(env_id) / method / f"n{n_demos}_s{seed}.json"
+    return demos_cells_dir(config.run_dir, env_id, method) / f"n{n_demos}_s{seed}.json"
 
 
 def demos_cell(config: HarnessConfig, env_id: str, method: str, n: int, seed: int) -> None:
