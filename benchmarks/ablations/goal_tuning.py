@@ -71,7 +71,8 @@ def run_cell(
     episodes: int,
     demo_kind: str = "stochastic",
 ) -> dict:
-    """Fits and rates one cell on the shipped demonstrations of ``demo_kind``; returns its record."""
+    """Fits and rates one cell on the shipped demonstrations of ``demo_kind``; returns its record, with the fit's
+    phases (their epochs, final losses and stop reasons) where the learner reports them, as RMBIL and MBIL do."""
     indices = demo_indices(n_demos, seed, n_shipped(env_id, demo_kind))
     learner = M.make_learner(method, **settings)
     info = learner.fit(load_demos(env_id, indices, demo_kind), env_id, seed, progress_bar=False)
@@ -83,6 +84,7 @@ def run_cell(
         seed=seed,
         demo_kind=demo_kind,
         fit_seconds=info["fit_seconds"],
+        **({"phases": info["phases"]} if "phases" in info else {}),
         **rate(learner.policy, env_id, episodes, seed),
     )
 

@@ -30,3 +30,13 @@ def test_a_cell_is_rated_on_the_tuning_stream_and_never_rewritten(tmp_path: Path
     assert path.stat().st_mtime_ns == stamp
     with pytest.raises(SystemExit):
         goal_tuning.main([*argv[:6], "0", *argv[7:]])  # a harness training seed
+
+
+def test_an_rmbil_cell_records_its_phases(tmp_path: Path) -> None:
+    argv = ["--env", "FetchReach-v2", "--method", "rmbil", "--demos", "2", "--seeds", "100", "--episodes", "1"]
+    argv += ["--set", "preset=tiny", "--set", "windows_per_epoch=256", "--name", "tiny", "--out", str(tmp_path)]
+    goal_tuning.main(argv)
+    record = json.loads((tmp_path / "FetchReach-v2" / "tiny" / "n2_s100.json").read_text())
+    phases = {p["phase"]: p for p in record["phases"]}
+    assert set(phases) == {"dynamics", "controller", "robust", "generator"}
+    assert all(p["epochs"] >= 1 and p["loss"] == p["loss"] for p in phases.values())  # trained, finite loss
