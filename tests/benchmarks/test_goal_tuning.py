@@ -39,4 +39,4 @@ def test_an_rmbil_cell_records_its_phases(tmp_path: Path) -> None:
     record = json.loads((tmp_path / "FetchReach-v2" / "tiny" / "n2_s100.json").read_text())
     phases = {p["phase"]: p for p in record["phases"]}
     assert set(phases) == {"dynamics", "controller", "robust", "generator"}
-    assert all(p["epochs"] >= 1 and p["loss"] == p["loss"] for p in phases.values())  # trained, finite loss
+    assert all(p["epochs"] >= 1 and p["loss"] == p["loss"] for p in phases.values())  # trained, a loss that is not NaN
