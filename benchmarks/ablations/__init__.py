@@ -15,7 +15,7 @@ import numpy as np
 
 from benchmarks import methods as M
 from benchmarks.experiments.demos import demos_cells_dir
-from benchmarks.harness.storage import env_tag
+from benchmarks.harness.cells import fits_root
 from sb3_rmbil import demos
 
 
@@ -52,7 +52,7 @@ def stored_fits(run: Path, env_id: str, n_demos: int, method: str = "rmbil") -> 
     A folder counts once its ``fit.json`` is in place (the harness renames a fit into place only then); an ``rmbil``
     fit needs its ``rmbil.zip`` too.
     """
-    root = run / "fits" / env_tag(env_id) / method
+    root = fits_root(run, env_id, method)
     needed = ("fit.json", "rmbil.zip") if method == "rmbil" else ("fit.json",)
     found = {int(d.name.split("_s")[1]): d for d in root.glob(f"n{n_demos}_s*") if all((d / name).exists() for name in needed)}
     if not found:

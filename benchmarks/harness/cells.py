@@ -70,9 +70,14 @@ def check_env(env_id: str, *, need_expert: bool = False) -> None:
         )
 
 
+def fits_root(run_dir: Path, env_id: str, method: str) -> Path:
+    """Folder of one method's fits on one env in a run (one ``n<demos>_s<seed>`` folder per fit)."""
+    return Path(run_dir) / "fits" / env_tag(env_id) / method
+
+
 def fit_dir(config: HarnessConfig, env_id: str, method: str, n_demos: int, seed: int) -> Path:
     """Folder of one fit."""
-    return config.run_dir / "fits" / env_tag(env_id) / method / f"n{n_demos}_s{seed}"
+    return fits_root(config.run_dir, env_id, method) / f"n{n_demos}_s{seed}"
 
 
 def _load_fit(directory: Path, env_id: str, method: str) -> tuple[M.Learner, dict]:
