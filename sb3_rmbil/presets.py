@@ -85,11 +85,6 @@ class RMBILConfig:
         noise_target: What the noise perturbs (see ``sb3_rmbil.noise_injection.NOISE_TARGETS``).
         gain: ``K_n`` used in training (and the policy's default gain at inference).
         kl_weight: Weight of the KL term of the CVAE loss.
-        tracking_dims: Indices of the state whose error counts in the controller's tracking loss ``L_phi(tau)``
-            (and ``L'_phi(tau)``); None (the paper) counts every dimension. Beyond the paper: a state that carries
-            dimensions the Neural ODE cannot predict (FetchPush's object spin, tiny-spread heights) lets their error
-            swamp the loss, and the controller then chases them. For a goal-conditioned model the indices are those
-            of the ``observation`` (the goal follows it and has no error).
         action_consistency: Weight of an optional auxiliary term ``||pi_phi - u_e||^2`` on the controller's actions
             along the expert's own states. This is beyond the paper, and 0 turns it off.
         generator_noise: Standard deviation of Gaussian noise on the CVAE's condition ``c`` in training (normalized
@@ -158,7 +153,6 @@ class RMBILConfig:
     noise_target: str = "state"
     gain: float = 0.1
     kl_weight: float = 1.0
-    tracking_dims: tuple[int, ...] | None = None
     action_consistency: float = 0.0
     generator_noise: float = 0.0
     dynamics_weight_decay: float = 0.0
@@ -185,14 +179,6 @@ class RMBILConfig:
         NOISE_TARGETS.check(self.noise_target)
         TOL_UNITS.check(self.tol_unit)
         TIME_UNITS.check(self.time_unit)
-        for name in ("dynamics_hidden", "controller_hidden", "generator_hidden"):
-            if not all(w >= 1 for w in getattr(self, name)):
-                raise TypeError(f"{name} must be {_TYPE_HINTS['tuple[int, ...]']}, got {getattr(self, name)!r}.")
-        dims = self.tracking_dims
-        if dims is not None and (not dims or min(dims) < 0 or len(set(dims)) != len(dims)):
-            raise ValueError(
-                f"tracking_dims must be None or distinct state indices >= 0, at least one, got {dims!r}."
-            )
         if self.gain <= 0:
             raise ValueError(f"gain (K_n) must be > 0, got {self.gain}; the paper trains with 0.1.")
         if self.sigma_x < 0:
@@ -230,7 +216,6 @@ _TYPE_HINTS = {
     "str": "a string",
     "bool": "True or False",
     "tuple[int, ...]": "a sequence of layer widths, e.g. (256, 256)",
-    "tuple[int, ...] | None": "None or a sequence of state indices, e.g. (0, 1, 2)",
     "int | None": "an integer or None",
     "float | None": "a number or None",
 }
@@ -250,7 +235,9 @@ def _checked_type(name: str, annotation: str, value: Any) -> Any:
     if kind == "str" and isinstance(value, str) or kind == "bool" and isinstance(value, (bool, np.bool_)):
         return value
     if kind == "tuple[int, ...]" and isinstance(value, (list, tuple)):
-        return tuple(_checked_type(name, "int", w) for w in value)
+        widths = [_checked_type(name, "int", w) for w in value]
+        if all(w >= 1 for w in widths):
+            return tuple(widths)
     raise TypeError(f"{name} must be {_TYPE_HINTS[annotation]}, got {value!r} ({type(value).__name__}).")
 
 

@@ -143,11 +143,6 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
         self.observation_space = check_box(observation_space, "observation space")
         self.action_space = check_box(action_space, "action space")
         n, m, cfg = self.observation_space.shape[0], self.action_space.shape[0], self.config
-        if cfg.tracking_dims is not None and max(cfg.tracking_dims) >= n:
-            raise ValueError(
-                f"tracking_dims {list(cfg.tracking_dims)} names index {max(cfg.tracking_dims)}, but the state has {n} "
-                f"dimensions: pass indices from 0 to {n - 1}."
-            )
         torch.manual_seed(int(self.rng.integers(2**31)))
         self.obs_normalizer = Normalizer(n).to(self.device)
         self.act_normalizer = Normalizer(m).to(self.device)
@@ -299,8 +294,7 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
             noise=noise,
             action_bounds=self.normalized_action_bounds(),
         )
-        error = (pred - states[:, 1:]) ** 2
-        loss = torch.mean(error if cfg.tracking_dims is None else error[..., list(cfg.tracking_dims)])
+        loss = torch.mean((pred - states[:, 1:]) ** 2)
         if cfg.action_consistency > 0:
             loss = loss + cfg.action_consistency * implied_action_mse(
                 self.controller, states[:, :-1], states[:, 1:], actions, cfg.gain

@@ -45,9 +45,6 @@ def test_overrides_and_errors() -> None:
         (dict(lr_decay=1.5), ValueError, "lr_decay must be in"),
         (dict(max_grad_norm=0.0), ValueError, "max_grad_norm must be > 0"),
         (dict(gain=float("nan")), TypeError, "gain must be a number"),
-        (dict(tracking_dims=3), TypeError, "tracking_dims must be None or a sequence of state indices"),
-        (dict(tracking_dims=()), ValueError, "tracking_dims must be None or distinct state indices"),
-        (dict(tracking_dims=(-1,)), ValueError, "tracking_dims must be None or distinct state indices"),
     ],
 )
 def test_types_and_ranges_are_checked_before_training(overrides, error, message) -> None:

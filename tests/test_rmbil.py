@@ -344,23 +344,6 @@ def test_generator_action_consistency_pulls_the_policy_toward_the_expert_actions
         RMBIL(demos, **{**FAST, "generator_action_consistency": -1.0})
 
 
-def test_tracking_dims_count_only_those_dimensions_in_the_tracking_loss(demos) -> None:
-    losses = {}
-    for dims in (None, (0,), (1,)):
-        model = RMBIL(demos, rng=np.random.default_rng(3), **{**FAST, "action_consistency": 0.0, "tracking_dims": dims})
-        batch = model._require_data().starts[:64]
-        torch.manual_seed(0)
-        with torch.no_grad():
-            losses[dims] = float(model._tracking_loss(batch, None))
-    # The same seed builds the same networks, so the full loss is the mean of the two one-dimension losses.
-    assert losses[(0,)] != pytest.approx(losses[(1,)], rel=1e-3)
-    assert losses[None] == pytest.approx((losses[(0,)] + losses[(1,)]) / 2, rel=1e-5)
-    with pytest.raises(ValueError, match="the state has 2 dimensions"):
-        RMBIL(demos, **{**FAST, "tracking_dims": (0, 2)})
-    with pytest.raises(ValueError, match="distinct state indices"):
-        RMBIL(demos, **{**FAST, "tracking_dims": (1, 1)})
-
-
 def test_generator_members_train_an_ensemble_of_cvaes_that_save_and_load(demos, tmp_path) -> None:
     model = RMBIL(demos, rng=np.random.default_rng(3), **{**FAST, "generator_members": 3})
     members = model.generator.members

@@ -27,7 +27,6 @@ _LEGACY: dict[str, Any] = {
     "time_unit": "period",
     "generator_members": 1,
     "generator_weight_decay": 0.0,
-    "tracking_dims": None,
     "eval_outer_loops": ["error"],
 }
 
