@@ -64,13 +64,28 @@ _DEMOS_METRICS: dict[str, tuple[str, str, str]] = {
 }
 
 
+def demos_series(
+    rows: Sequence[dict[str, Any]], ns: Sequence[int], mean_key: str, err_key: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One variant's points on the panel's demonstration counts ``ns``: x, mean and error bar, NaN where the variant
+    has no cell, so that its line breaks there instead of joining the cells on either side of a count it lacks."""
+    by_n = {r["n_demos"]: r for r in rows}
+    if len(by_n) != len(rows):
+        raise ValueError("two rows of one variant share a number of demonstrations; give one row per count.")
+    if not set(by_n) <= set(ns):
+        raise ValueError(f"the variant's counts {sorted(by_n)} are not all among the panel's {list(ns)}.")
+    y = np.array([by_n[n][mean_key] if n in by_n else np.nan for n in ns], dtype=float)
+    err = np.array([by_n[n][err_key] if n in by_n else np.nan for n in ns], dtype=float)
+    return np.asarray(ns, dtype=float), y, err
+
+
 def plot_demos(rows: Sequence[dict[str, Any]], path: Path, metric: str = "normalized") -> None:
     """Normalized return (or a goal task's success rate) against the number of demonstrations, one panel per env
     (paper Fig. 3).
 
     Markers are the mean over every episode and seed; error bars are the std over episodes (normalized return) or
     over the seeds' rates (success). The variants are drawn slightly apart along the axis, so equal values stay
-    visible.
+    visible, and a variant's line breaks at a count where it has no cell.
     """
     mean_key, err_key, ylabel = _DEMOS_METRICS[metric]
     envs = sorted({r["env_id"] for r in rows})
@@ -78,19 +93,11 @@ def plot_demos(rows: Sequence[dict[str, Any]], path: Path, metric: str = "normal
     for ax, env_id in zip(axes[0], envs, strict=True):
         env_rows = [r for r in rows if r["env_id"] == env_id]
         variants = sorted({r["variant"] for r in env_rows}, key=variant_sort_key)
-        for i, variant in enumerate(variants):
-            pts = sorted((r for r in env_rows if r["variant"] == variant), key=lambda r: r["n_demos"])
-            dodge = 1.0 + 0.025 * (i - (len(variants) - 1) / 2)  # side by side, so equal values stay visible
-            x = [r["n_demos"] * dodge for r in pts]
-            ax.errorbar(
-                x,
-                [r[mean_key] for r in pts],
-                yerr=[r[err_key] for r in pts],
-                capsize=3,
-                label=variant,
-                **variant_style(variant, variants),
-            )
         ns = sorted({r["n_demos"] for r in env_rows})
+        for i, variant in enumerate(variants):
+            x, y, err = demos_series([r for r in env_rows if r["variant"] == variant], ns, mean_key, err_key)
+            dodge = 1.0 + 0.025 * (i - (len(variants) - 1) / 2)  # side by side, so equal values stay visible
+            ax.errorbar(x * dodge, y, yerr=err, capsize=3, label=variant, **variant_style(variant, variants))
         ax.set_xscale("log")
         ax.set_xticks(ns, [str(n) for n in ns])
         ax.minorticks_off()
