@@ -2,8 +2,8 @@
 
 A setting tuned per task, or a baseline run once for many variants, lives in its own run folder. This reads the demos
 cells of the named ``(run, env, method)`` sources, labels each source's variants (``rmbil`` -> ``rmbil[reachable]``),
-and writes the usual summaries (``returns.csv``, ``table.md``, ``plot.png``, and ``success.png`` for goal tasks) under
-``<out>/demos``. The cells are read, never moved or changed; ``<out>`` must not hold a summary yet.
+and writes the usual summaries (``returns.csv``, ``table.md``, ``plot.png``, and for goal tasks ``success.png`` and
+``paired.md``) under ``<out>/demos``. The cells are read, never moved or changed; ``<out>`` must not hold a summary yet.
 
 Example: the goal tasks with each task's chosen RMBIL generator beside the baselines::
 

@@ -14,7 +14,13 @@ from benchmarks.harness.config import HarnessConfig
 from benchmarks.harness.executors import Job, run_waves
 from benchmarks.harness.storage import env_tag, read_json, replace_file, write_cell
 from benchmarks.reporting import plotting
-from benchmarks.reporting.tables import aggregate, demos_markdown, to_csv
+from benchmarks.reporting.tables import (
+    aggregate,
+    demos_markdown,
+    paired_success_markdown,
+    paired_success_rows,
+    to_csv,
+)
 from benchmarks.seeds import DEMOS_EVAL_SEED
 from sb3_rmbil import demos
 
@@ -80,7 +86,8 @@ def _cells(root: Path) -> list[dict[str, Any]]:
 
 def summarize_demos(config: HarnessConfig) -> dict[str, Path]:
     """Writes ``demos/returns.csv``, ``demos/table.md`` and ``demos/plot.png`` from every demos cell of the run, and
-    ``demos/success.png`` (success rate against demonstrations) when it has goal-conditioned tasks."""
+    on goal-conditioned tasks ``demos/success.png`` (success rate against demonstrations) and ``demos/paired.md``
+    (each method's successes against BC's on the same episodes) when the run has BC cells."""
     root = config.run_dir / "demos"
     cells = _cells(root)
     if not cells:
@@ -127,6 +134,10 @@ def write_demos_summaries(
     if any("success_mean" in r for r in rows):
         paths["success_plot"] = root / "success.png"
         plotting.plot_demos([r for r in rows if "success_mean" in r], paths["success_plot"], metric="success")
+        paired = paired_success_rows(records)
+        if paired:
+            paths["paired"] = root / "paired.md"
+            replace_file(paths["paired"], paired_success_markdown(paired))
     if gail_infos:
         paths["gail_curve"] = root / "gail_curve.png"
         plotting.plot_gail_curves(gail_infos, demos.normalize_return, paths["gail_curve"])

@@ -218,3 +218,78 @@ def dynamics_markdown(cells: list[dict[str, Any]]) -> str:
         ("fit (s)", "fit (s)"),
     ]
     return head + markdown_table(rows, columns)
+
+
+def mcnemar_p(only_a: int, only_b: int) -> float:
+    """Two-sided exact McNemar p-value of paired binary outcomes: the binomial test of ``only_a`` successes of A
+    where B failed against ``only_b`` the other way round, with probability 1/2 under equal success rates."""
+    m = only_a + only_b
+    if m == 0:
+        return 1.0
+    tail = sum(math.comb(m, i) for i in range(min(only_a, only_b) + 1)) / 2**m
+    return min(1.0, 2.0 * tail)
+
+
+def paired_success_rows(records: list[dict[str, Any]], baseline: str = "bc") -> list[dict[str, Any]]:
+    """Each variant against ``baseline`` on the same evaluation episodes, per env and number of demonstrations.
+
+    Episode ``i`` of a training seed's cell is paired with episode ``i`` of the baseline's cell of that seed: the same
+    reset seeds, and, as every episode of both runs to the same length, the same order of episodes. Pairs are only
+    formed where that holds; an env and count whose episodes differ in length is left out.
+
+    Returns:
+        One row per (env, demos, variant): episodes paired, each side's successes, the episodes only one side
+        succeeds in, and the exact McNemar p-value of the difference.
+    """
+    outcome: dict[tuple, dict[tuple, tuple[bool, int]]] = {}
+    for r in records:
+        if "success" in r:
+            key = (r["env_id"], r["n_demos"], r["variant"])
+            outcome.setdefault(key, {})[(r["seed"], r["eval_seed"], r["episode"])] = (bool(r["success"]), r["length"])
+    rows = []
+    for (env_id, n_demos, variant), episodes in outcome.items():
+        base = outcome.get((env_id, n_demos, baseline))
+        if variant == baseline or base is None:
+            continue
+        keys = sorted(set(episodes) & set(base))
+        if not keys or len({episodes[k][1] for k in keys} | {base[k][1] for k in keys}) != 1:
+            continue
+        only_v = sum(episodes[k][0] and not base[k][0] for k in keys)
+        only_b = sum(base[k][0] and not episodes[k][0] for k in keys)
+        rows.append(
+            dict(
+                env_id=env_id,
+                n_demos=n_demos,
+                variant=variant,
+                baseline=baseline,
+                n_pairs=len(keys),
+                successes=sum(episodes[k][0] for k in keys),
+                baseline_successes=sum(base[k][0] for k in keys),
+                only_variant=only_v,
+                only_baseline=only_b,
+                p_value=mcnemar_p(only_v, only_b),
+            )
+        )
+    return sorted(rows, key=lambda r: (r["env_id"], r["n_demos"], plotting.variant_sort_key(r["variant"])))
+
+
+def paired_success_markdown(rows: list[dict[str, Any]]) -> str:
+    """The table of :func:`paired_success_rows`."""
+    head = (
+        "# Success against the baseline on the same episodes\n\n"
+        "Each method's evaluation episodes paired with the baseline's (same training seed, same reset seeds, "
+        "fixed-length episodes). `only` counts the pairs one side wins; `p` is the exact two-sided McNemar test of "
+        "equal success rates on those pairs.\n\n"
+    )
+    columns: list[tuple[str, Any]] = [
+        ("env", "env_id"),
+        ("demos", "n_demos"),
+        ("method", "variant"),
+        ("baseline", "baseline"),
+        ("episodes", "n_pairs"),
+        ("successes (method / baseline)", lambda r: f"{r['successes']} / {r['baseline_successes']}"),
+        ("only method", "only_variant"),
+        ("only baseline", "only_baseline"),
+        ("p", lambda r: f"{r['p_value']:.2f}" if r["p_value"] >= 0.01 else "< 0.01"),
+    ]
+    return head + markdown_table(rows, columns)

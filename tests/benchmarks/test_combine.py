@@ -59,6 +59,9 @@ def test_combine_labels_each_source_and_writes_one_table(tmp_path: Path) -> None
     assert "0.00 (0.00)" in rows[("rmbil", "20")]
     assert "0.25 (0.25)" in rows[("bc", "20")]
     assert paths["success_plot"].exists()
+    paired = paths["paired"].read_text()  # at 20 only, where BC has a cell: episode by episode against BC
+    assert f"| {ENV} | 20 | rmbil[reachable] | bc | 4 | 4 / 1 | 3 | 0 | 0.25 |" in paired
+    assert f"| {ENV} | 20 | rmbil | bc | 4 | 0 / 1 | 0 | 1 | 1.00 |" in paired and "| 5 |" not in paired
     # the summary is never overwritten, and the source cells are untouched
     with pytest.raises(FileExistsError, match="not empty"):
         combine.combine(sources, tmp_path / "out")
