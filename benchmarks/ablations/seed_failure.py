@@ -42,7 +42,7 @@ import numpy as np
 import torch
 from stable_baselines3.common.policies import BasePolicy
 
-from benchmarks.ablations import harness_returns, refuse_existing, write_result
+from benchmarks.ablations import harness_returns, refuse_existing, stored_fits, write_result
 from benchmarks.harness.cells import fits_root
 from benchmarks.harness.storage import env_tag
 from benchmarks.methods.evaluation import evaluate_returns
@@ -131,12 +131,9 @@ def _real_divergence(model: RMBIL, env_id: str, cloud: np.ndarray, episodes: int
 
 
 def _finished_fits(run: Path, env_id: str, n_demos: int) -> tuple[Path, list[str]]:
-    """The ``rmbil`` fit folder of ``run`` for ``env_id`` and the names of its finished fits ``n<n_demos>_s*``."""
-    fit_root = fits_root(run, env_id, "rmbil")
-    names = sorted(p.name for p in fit_root.iterdir() if p.name.startswith(f"n{n_demos}_s") and (p / "fit.json").exists())
-    if not names:
-        raise SystemExit(f"no finished rmbil fits n{n_demos}_s* under {fit_root}")
-    return fit_root, names
+    """The ``rmbil`` fit folder of ``run`` for ``env_id`` and the names of its finished fits ``n<n_demos>_s*``
+    (:func:`~benchmarks.ablations.stored_fits`), by training seed."""
+    return fits_root(run, env_id, "rmbil"), [folder.name for folder in stored_fits(run, env_id, n_demos).values()]
 
 
 def analyse(run: Path, env_id: str, n_demos: int, episodes: int = 20, real_episodes: int = 4, steps: int = 300) -> dict:

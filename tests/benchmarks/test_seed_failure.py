@@ -55,7 +55,7 @@ def test_cli_refuses_to_overwrite(tiny_run: Path, tmp_path: Path) -> None:
         seed_failure.main(["--run", str(tiny_run), "--demos", "1", "--out", str(out)])
     assert (out / "seed_failure_Hopper-v4_n1.md").read_text() == "mine"
     assert not (out / "seed_failure_Hopper-v4_n1.json").exists()
-    with pytest.raises(SystemExit, match="no finished rmbil fits"):
+    with pytest.raises(SystemExit, match="no finished fit"):
         seed_failure.analyse(tiny_run, "Hopper-v4", 7)
     json.dumps(seed_failure.analyse(tiny_run, "Hopper-v4", 1, episodes=1, real_episodes=1, steps=3))  # JSON-able
 
