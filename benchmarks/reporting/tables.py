@@ -107,6 +107,11 @@ def aggregate(cells: list[dict], records: list[dict], group: tuple[str, ...]) ->
     return rows
 
 
+def _env_demos_variant(row: dict[str, Any]) -> tuple:
+    """Sort key of the demos tables: env, number of demonstrations, then :func:`plotting.variant_sort_key`."""
+    return row["env_id"], row["n_demos"], plotting.variant_sort_key(row["variant"])
+
+
 def demos_markdown(rows: list[dict[str, Any]]) -> str:
     """The demos-sweep table."""
     head = (
@@ -139,7 +144,7 @@ def demos_markdown(rows: list[dict[str, Any]]) -> str:
                 lambda r: f"{r['success_mean']:.2f} ({r['success_seed_min']:.2f})" if "success_mean" in r else "-",
             ),
         )
-    rows = sorted(rows, key=lambda r: (r["env_id"], r["n_demos"], plotting.variant_sort_key(r["variant"])))
+    rows = sorted(rows, key=_env_demos_variant)
     return head + markdown_table(rows, columns)
 
 
@@ -270,7 +275,7 @@ def paired_success_rows(records: list[dict[str, Any]], baseline: str = "bc") -> 
                 p_value=mcnemar_p(only_v, only_b),
             )
         )
-    return sorted(rows, key=lambda r: (r["env_id"], r["n_demos"], plotting.variant_sort_key(r["variant"])))
+    return sorted(rows, key=_env_demos_variant)
 
 
 def paired_success_markdown(rows: list[dict[str, Any]]) -> str:
