@@ -6,6 +6,7 @@ Everything a user can get wrong about the data is checked here, once, with a mes
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -125,6 +126,27 @@ class UnidentifiableActionWarning(UserWarning):
 #: HalfCheetah's, whose expert explores little (0.002-0.005, against 0.0000-0.0001 for its deterministic kind). One
 #: demonstration reads higher (Hopper's and Walker2d's deterministic kinds: 0.007-0.008).
 EXCITATION_WARNING = 0.01
+
+
+def warn_if_unidentifiable(excitation: float, stacklevel: int = 2) -> None:
+    """Warns (:class:`UnidentifiableActionWarning`) when ``excitation`` (:func:`action_excitation`) is below
+    :data:`EXCITATION_WARNING`, naming what the fit then rests on and the data that would fix it.
+
+    Args:
+        excitation: The demonstrations' unexplained action share.
+        stacklevel: As in :func:`warnings.warn`, counted from this function's caller (1: the caller's line).
+    """
+    if excitation >= EXCITATION_WARNING:
+        return
+    warnings.warn(
+        f"Only {excitation:.2%} of the demonstrated actions' variance is not explained by their states: the actions "
+        "are almost a function of the state, so the Neural ODE cannot tell what an action does. The policy then rests "
+        "on its action terms (action_consistency, generator_action_consistency; keep them above 0), not on tracking "
+        "through the model. Demonstrations with exploration noise (the expert's stochastic actions) make the action's "
+        "effect identifiable.",
+        UnidentifiableActionWarning,
+        stacklevel=stacklevel + 1,
+    )
 
 
 _CHI2_1_MEDIAN = 0.454936  # median of a chi-squared variable with one degree of freedom

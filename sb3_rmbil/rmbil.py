@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -34,13 +33,12 @@ from stable_baselines3.common.utils import get_device
 from sb3_rmbil import goals
 from sb3_rmbil.controller import NDIController, clamp_actions, closed_loop_rollout, implied_action_mse
 from sb3_rmbil.dataset import (
-    EXCITATION_WARNING,
-    UnidentifiableActionWarning,
     WindowDataset,
     action_excitation,
     check_box,
     split_heldout,
     validate_demonstrations,
+    warn_if_unidentifiable,
 )
 from sb3_rmbil.dynamics import ActuatedNeuralODE
 from sb3_rmbil.generator import Generator, make_generator, set_statistics
@@ -205,16 +203,8 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
         if not self._fitted_statistics:
             self._fit_statistics(trajs)
         self.action_excitation = action_excitation(trajs)
-        if self.action_excitation < EXCITATION_WARNING:
-            warnings.warn(
-                f"Only {self.action_excitation:.2%} of the demonstrated actions' variance is not explained by their "
-                "states: the actions are almost a function of the state, so the Neural ODE cannot tell what an action "
-                "does. The policy then rests on its action terms (action_consistency, generator_action_consistency; "
-                "keep them above 0), not on tracking through the model. Demonstrations with exploration noise (the "
-                "expert's stochastic actions) make the action's effect identifiable.",
-                UnidentifiableActionWarning,
-                stacklevel=4,  # the caller of RMBIL(...), through DemonstrationAlgorithm.__init__
-            )
+        # Pointed at the caller of RMBIL(...): this frame, DemonstrationAlgorithm.__init__, RMBIL.__init__, the caller.
+        warn_if_unidentifiable(self.action_excitation, stacklevel=4)
         self._build_windows(trajs)
 
     def _build_windows(self, trajs: list[types.Trajectory]) -> None:

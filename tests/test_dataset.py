@@ -41,8 +41,9 @@ def test_shipped_kinds_fall_either_side_of_the_threshold(env_id: str) -> None:
 
 
 def test_rmbil_warns_on_deterministic_demonstrations_only() -> None:
-    with pytest.warns(UnidentifiableActionWarning, match="not explained by their states.*stochastic"):
+    with pytest.warns(UnidentifiableActionWarning, match="not explained by their states.*stochastic") as record:
         model = RMBIL(_trajs(0.0, n=3))
+    assert {w.filename for w in record if w.category is UnidentifiableActionWarning} == {__file__}  # the caller's line
     assert model.action_excitation is not None and model.action_excitation < EXCITATION_WARNING
     with warnings.catch_warnings():
         warnings.simplefilter("error", UnidentifiableActionWarning)
