@@ -12,8 +12,8 @@ Four measurements, all on held-out demonstrations (none needs training interacti
   leaves the action's effect unidentified (R^2 0.31 against 0.88 on stochastic demonstrations).
 
 * :func:`model_rollout`: the inference policy rolled out inside the learned Neural ODE from held-out starts, and how
-  far it leaves the demonstrations (an offline check of a whole fit; how well it predicts the true return is not
-  measured yet).
+  far it leaves the demonstrations (an offline check of a whole fit). On Hopper's failing seeds it did not predict
+  the true return (``docs/results.md``, "Why an RMBIL seed fails"), so nothing uses it to reject a fit.
 
 :func:`diagnose` runs the first three and records them under ``rmbil/diagnostics/...``. This module reads a fitted model;
 the trainer does not import it.
