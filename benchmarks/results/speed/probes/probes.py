@@ -6,6 +6,7 @@ Run from the repository root, one torch thread::
     python benchmarks/results/speed/probes/probes.py compile    # torch.compile of the losses against eager
     python benchmarks/results/speed/probes/probes.py predict    # predict: RMBIL, RMBIL with SB3's set_training_mode, BC
     python benchmarks/results/speed/probes/probes.py profile    # where a robust-phase iteration spends its time
+    python benchmarks/results/speed/probes/probes.py activation # a training step with other activations than ELU
 
 Timings alternate single calls of the two sides, so that a slow spell of a shared machine slows both alike, and
 report the median of the paired ratios. The model is the default preset on the synthetic Hopper-sized demonstrations
@@ -30,8 +31,10 @@ from sb3_rmbil import RMBIL
 from sb3_rmbil.noise_injection import StateNoiseInjection
 
 
-def _model_and_losses() -> tuple[RMBIL, Callable[[], torch.Tensor], Callable[[], torch.Tensor]]:
-    model = RMBIL(_synthetic_demos(), preset="default", rng=np.random.default_rng(0), device="cpu")
+def _model_and_losses(
+    activation: str = "elu",
+) -> tuple[RMBIL, Callable[[], torch.Tensor], Callable[[], torch.Tensor]]:
+    model = RMBIL(_synthetic_demos(), preset="default", rng=np.random.default_rng(0), device="cpu", activation=activation)
     cfg, data = model.config, model._data
     batch = data.starts[torch.randint(len(data.starts), (cfg.batch_size,), generator=torch.Generator().manual_seed(0))]
     noise = StateNoiseInjection(cfg.sigma_x, cfg.noise_mode, cfg.noise_target)
@@ -131,6 +134,21 @@ def profile() -> None:
         print(f"{name}: {_paired({name: fn}, 200)[f'{name}_ms'] * 1e3:.0f} us")
 
 
+def activation(n: int = 40) -> None:
+    """The dynamics and robust steps (loss and backward) with each cheaper activation against ELU, the same shapes."""
+    names = ("elu", "relu", "leakyrelu", "tanh", "silu")
+    for phase in ("dynamics", "robust"):
+        sides = {}
+        for name in names:
+            model, dynamics_loss, robust_loss = _model_and_losses(name)
+            if phase == "robust":
+                model.dynamics.requires_grad_(False)
+            loss = dynamics_loss if phase == "dynamics" else robust_loss
+            sides[name] = lambda f=loss: f().backward()
+        print(phase, {k: round(v, 3) for k, v in _paired(sides, n).items()})
+
+
 if __name__ == "__main__":
     torch.set_num_threads(1)
-    {"one_step": one_step, "compile": compile_, "predict": predict, "profile": profile}[sys.argv[1]]()
+    probes = {"one_step": one_step, "compile": compile_, "predict": predict, "profile": profile, "activation": activation}
+    probes[sys.argv[1]]()
