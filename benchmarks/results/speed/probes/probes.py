@@ -136,15 +136,12 @@ def profile() -> None:
 
 def activation(n: int = 40) -> None:
     """The dynamics and robust steps (loss and backward) with each cheaper activation against ELU, the same shapes."""
-    names = ("elu", "relu", "leakyrelu", "tanh", "silu")
-    for phase in ("dynamics", "robust"):
-        sides = {}
-        for name in names:
-            model, dynamics_loss, robust_loss = _model_and_losses(name)
-            if phase == "robust":
+    models = {name: _model_and_losses(name) for name in ("elu", "relu", "leakyrelu", "tanh", "silu")}
+    for phase, which in (("dynamics", 1), ("robust", 2)):
+        if phase == "robust":  # phase 3 trains the controller through the frozen Neural ODE
+            for model, *_ in models.values():
                 model.dynamics.requires_grad_(False)
-            loss = dynamics_loss if phase == "dynamics" else robust_loss
-            sides[name] = lambda f=loss: f().backward()
+        sides = {name: (lambda f=parts[which]: f().backward()) for name, parts in models.items()}
         print(phase, {k: round(v, 3) for k, v in _paired(sides, n).items()})
 
 
