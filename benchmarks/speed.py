@@ -125,7 +125,7 @@ def _time(fn: Callable[[], None], repeats: int) -> float:
 
 def time_phases(preset: str, repeats: int) -> dict[str, dict[str, float]]:
     """Times one iteration of each phase of ``preset``; returns per-phase seconds, transitions/s and GFLOP/s."""
-    model = RMBIL(_synthetic_demos(), preset=preset, rng=np.random.default_rng(0), device="cpu")
+    model = RMBIL(_synthetic_demos(), preset=preset, rng=np.random.default_rng(0), device="cpu", sample_period=1.0)
     cfg, data = model.config, model._data
     counter = _EvalCounter(model.dynamics.field)
     batch = data.starts[: cfg.batch_size]
@@ -192,7 +192,9 @@ def predict_latency(repeats: int = 2000) -> dict[str, float]:
     turn; ``ratio`` is the median of the paired ratios."""
     obs_space = gym.spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32)
     act_space = gym.spaces.Box(-1, 1, (ACT_DIM,), np.float32)
-    rmbil = RMBIL(_synthetic_demos(2, 50), observation_space=obs_space, action_space=act_space, preset="default")
+    rmbil = RMBIL(
+        _synthetic_demos(2, 50), observation_space=obs_space, action_space=act_space, preset="default", sample_period=1.0
+    )
     from stable_baselines3.common.policies import ActorCriticPolicy
 
     bc_policy = ActorCriticPolicy(obs_space, act_space, lambda _: 1e-3, net_arch=[320] * 4, activation_fn=nn.ELU)

@@ -124,7 +124,7 @@ def main(argv: list[str] | None = None) -> float:
         action_space=env.action_space,
         rng=np.random.default_rng(args.seed),
         preset=args.preset,
-        sample_period=getattr(env.unwrapped, "dt", None),  # MountainCar and PointMaze count time in samples
+        sample_period=getattr(env.unwrapped, "dt", 1.0),  # MountainCar and PointMaze count time in samples
         **overrides,
     ).learn(progress_bar=not args.no_progress)
     fit_seconds = time.perf_counter() - start

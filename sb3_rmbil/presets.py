@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -39,6 +40,41 @@ TIME_UNITS: Registry[str] = Registry(
         "not depend on the unit (or presence) of the sample period",
     },
 )
+
+
+class SamplePeriodWarning(UserWarning):
+    """The sample period was left out with ``time_unit="period"``, where its unit changes the fit (issue #15)."""
+
+
+def resolve_sample_period(sample_period: float | None, time_unit: str, stacklevel: int = 3) -> float:
+    """Checks a model's ``sample_period`` and returns it, 1 (one sample is one time unit) when None.
+
+    With ``time_unit="period"`` the unit of the period changes the fit (a fresh Hopper fit reached 0.84 with
+    ``env.unwrapped.dt`` and 0.64 without), so leaving it out warns with a :class:`SamplePeriodWarning` that names both
+    fixes; pass ``1.0`` to count time in samples on purpose. ``"sample"`` fits do not depend on it and do not warn.
+
+    Args:
+        sample_period: Time between two samples, or None.
+        time_unit: The model's ``RMBILConfig.time_unit``.
+        stacklevel: Passed to :func:`warnings.warn`, so that the warning names the caller's line.
+
+    Raises:
+        ValueError: For a period that is not a finite positive number.
+    """
+    if sample_period is None:
+        if time_unit == "period":
+            warnings.warn(
+                SamplePeriodWarning(
+                    'No sample_period with time_unit="period": one sample counts as one time unit, and the unit '
+                    "changes the fit (on Hopper 0.64 without it, 0.84 with it). Pass sample_period=env.unwrapped.dt "
+                    '(1.0 if your env counts time in samples), or time_unit="sample", whose fit does not depend on it.'
+                ),
+                stacklevel=stacklevel,
+            )
+        return 1.0
+    if not (math.isfinite(sample_period) and sample_period > 0):
+        raise ValueError(f"sample_period must be a finite positive number of seconds, got {sample_period}.")
+    return float(sample_period)
 
 
 @dataclass(frozen=True)

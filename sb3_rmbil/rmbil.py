@@ -18,7 +18,6 @@ Its :attr:`RMBIL.policy` is an SB3 policy running decoder + controller only (``s
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -46,7 +45,7 @@ from sb3_rmbil.model_file import ModelFileMixin
 from sb3_rmbil.noise_injection import StateNoiseInjection
 from sb3_rmbil.normalization import Normalizer
 from sb3_rmbil.policies import RMBILPolicy
-from sb3_rmbil.presets import RMBILConfig, make_config
+from sb3_rmbil.presets import RMBILConfig, make_config, resolve_sample_period
 from sb3_rmbil.reuse import ReuseMixin
 from sb3_rmbil.training import Phase, PhaseResult, PhaseRunner, frozen, heldout_loss
 
@@ -72,8 +71,9 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
         custom_logger: An imitation ``HierarchicalLogger``; per-epoch losses are recorded under ``rmbil/...``.
         preset: Name of a preset of :data:`sb3_rmbil.presets.PRESETS` (``"default"``, ``"paper"``, ``"tiny"``).
         sample_period: Time between two samples, e.g. ``env.unwrapped.dt``. When None, one sample is one time unit.
-            With ``time_unit="period"`` (every preset) its unit changes the fit: pass it (on Hopper leaving it out
-            changed the result). With ``time_unit="sample"`` the fit is the same with it, without it, or in any unit.
+            With ``time_unit="period"`` its unit changes the fit, so leaving it out warns
+            (:class:`~sb3_rmbil.presets.SamplePeriodWarning`). With ``time_unit="sample"`` the fit is the same with it,
+            without it, or in any unit.
         **hyperparameters: Overrides of any field of :class:`sb3_rmbil.presets.RMBILConfig`.
 
     Raises:
@@ -97,9 +97,7 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
     ) -> None:
         self.config: RMBILConfig = make_config(preset, **hyperparameters)
         self.preset = preset
-        if sample_period is not None and not (math.isfinite(sample_period) and sample_period > 0):
-            raise ValueError(f"sample_period must be a finite positive number of seconds, got {sample_period}.")
-        self.sample_period = float(sample_period) if sample_period is not None else 1.0
+        self.sample_period = resolve_sample_period(sample_period, self.config.time_unit)
         if rng is not None and not isinstance(rng, np.random.Generator):
             raise TypeError(
                 f"rng must be a numpy.random.Generator (as in imitation), e.g. rng=np.random.default_rng(0), "

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import pytest
 
 from sb3_rmbil import cli
+from sb3_rmbil.presets import SamplePeriodWarning
 
 
 def _fails(argv: list[str], capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> str:
@@ -40,10 +42,13 @@ def test_bad_input_is_one_line_and_exit_2(args, message, tmp_path: Path, capsys,
 
 
 def test_a_zoo_task_without_a_sample_period_runs(tmp_path: Path, capsys) -> None:
-    """MountainCar has no ``dt``: one sample is one time unit; its demonstrations come from the zoo's expert."""
+    """MountainCar has no ``dt``: one sample is one time unit, passed as such (no warning); its demonstrations come
+    from the zoo's expert."""
     out = tmp_path / "mc.zip"
-    cli.main(
-        ["--env", "MountainCarContinuous-v0", "--preset", "tiny", "--n-demos", "2", "--eval-episodes", "1"]
-        + ["--out", str(out), "--no-progress"]
-    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SamplePeriodWarning)
+        cli.main(
+            ["--env", "MountainCarContinuous-v0", "--preset", "tiny", "--n-demos", "2", "--eval-episodes", "1"]
+            + ["--out", str(out), "--no-progress"]
+        )
     assert out.is_file() and "env MountainCarContinuous-v0: 2 demonstrations" in capsys.readouterr().out

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 import torch
@@ -10,6 +12,7 @@ from imitation.util import logger as imit_logger
 from stable_baselines3.common.policies import BasePolicy
 
 from sb3_rmbil import RMBIL, RMBILEnsemble
+from sb3_rmbil.presets import SamplePeriodWarning
 from tests import input_affine
 
 FAST = dict(preset="tiny", horizon=4, dynamics_epochs=2, controller_epochs=1, robust_epochs=1, generator_epochs=1)
@@ -45,6 +48,16 @@ def test_a_member_is_the_plain_fit_of_its_seed(demos, spaces, fitted) -> None:
     assert not np.allclose(
         fitted.members[0].policy.predict(obs, deterministic=True)[0], single.policy.predict(obs, deterministic=True)[0]
     )
+
+
+def test_a_missing_sample_period_warns_once_at_the_callers_line(demos, spaces) -> None:
+    with pytest.warns(SamplePeriodWarning) as record:
+        RMBILEnsemble(demos, n_members=3, seeds=[0, 1, 2], **spaces, **FAST)
+    assert [w.filename for w in record if w.category is SamplePeriodWarning] == [__file__]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SamplePeriodWarning)
+        RMBILEnsemble(demos, n_members=2, seeds=[0, 1], time_unit="sample", **spaces, **FAST)
+        RMBILEnsemble(demos, n_members=2, seeds=[0, 1], sample_period=0.05, **spaces, **FAST)
 
 
 def test_policy_is_the_mean_of_the_clipped_member_actions(demos, fitted) -> None:

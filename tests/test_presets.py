@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import warnings
+
 import pytest
 
-from sb3_rmbil.presets import PRESETS, RMBILConfig, make_config
+from sb3_rmbil.presets import PRESETS, RMBILConfig, SamplePeriodWarning, make_config, resolve_sample_period
 
 
 def test_paper_preset_is_table_3() -> None:
@@ -55,3 +57,16 @@ def test_types_and_ranges_are_checked_before_training(overrides, error, message)
 def test_valid_values_are_normalized() -> None:
     cfg = make_config("default", dynamics_hidden=[64, 64], gain=1, max_grad_norm=None, windows_per_epoch=None)
     assert cfg.dynamics_hidden == (64, 64) and isinstance(cfg.gain, float) and cfg.max_grad_norm is None
+
+
+def test_a_missing_sample_period_warns_only_where_it_changes_the_fit() -> None:
+    with pytest.warns(SamplePeriodWarning, match=r"sample_period=env\.unwrapped\.dt") as record:
+        assert resolve_sample_period(None, "period", stacklevel=2) == 1.0
+    assert {w.filename for w in record} == {__file__}  # the caller's line
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SamplePeriodWarning)
+        assert resolve_sample_period(None, "sample") == 1.0
+        assert resolve_sample_period(0.008, "period") == 0.008
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="sample_period must be a finite positive"):
+            resolve_sample_period(bad, "sample")

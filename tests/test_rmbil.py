@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import warnings
 import zipfile
 
 import numpy as np
@@ -19,6 +20,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_rmbil import RMBIL
 from sb3_rmbil.generator import ReachableGenerator
+from sb3_rmbil.presets import SamplePeriodWarning
 from tests import input_affine
 
 FAST = dict(preset="tiny", horizon=4, dynamics_epochs=2, controller_epochs=1, robust_epochs=1, generator_epochs=1)
@@ -436,6 +438,16 @@ def test_time_unit_sample_gives_the_same_fit_in_seconds_samples_or_milliseconds(
         np.testing.assert_array_equal(actions[0], actions[2])
     else:
         assert not np.allclose(actions[0], actions[1])
+
+
+def test_leaving_the_sample_period_out_warns_at_the_callers_line_with_period_time() -> None:
+    with pytest.warns(SamplePeriodWarning, match="time_unit=") as record:
+        RMBIL([_traj()], **FAST)
+    assert {w.filename for w in record if w.category is SamplePeriodWarning} == {__file__}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SamplePeriodWarning)
+        RMBIL([_traj()], sample_period=1.0, **FAST)
+        RMBIL([_traj()], time_unit="sample", **FAST)
 
 
 def test_a_file_from_before_time_unit_loads_and_acts_the_same(tmp_path, demos, fitted) -> None:

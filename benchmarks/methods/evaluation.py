@@ -121,13 +121,12 @@ def evaluate_returns(
     return out["returns"], out["lengths"]
 
 
-def env_spaces(env_id: str) -> tuple[spaces.Box, spaces.Box, float | None]:
-    """Observation space, action space and sample period (``env.unwrapped.dt``; None for an env without one, such as
+def env_spaces(env_id: str) -> tuple[spaces.Box, spaces.Box, float]:
+    """Observation space, action space and sample period (``env.unwrapped.dt``; 1.0 for an env without one, such as
     ``MountainCarContinuous-v0``, whose time is counted in samples) of ``env_id``."""
     env = gym.make(env_id)
     try:
-        dt = getattr(env.unwrapped, "dt", None)
-        return env.observation_space, env.action_space, None if dt is None else float(dt)
+        return env.observation_space, env.action_space, float(getattr(env.unwrapped, "dt", 1.0))
     finally:
         env.close()
 

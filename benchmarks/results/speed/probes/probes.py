@@ -34,7 +34,14 @@ from sb3_rmbil.noise_injection import StateNoiseInjection
 def _model_and_losses(
     activation: str = "elu",
 ) -> tuple[RMBIL, Callable[[], torch.Tensor], Callable[[], torch.Tensor]]:
-    model = RMBIL(_synthetic_demos(), preset="default", rng=np.random.default_rng(0), device="cpu", activation=activation)
+    model = RMBIL(
+        _synthetic_demos(),
+        preset="default",
+        rng=np.random.default_rng(0),
+        device="cpu",
+        activation=activation,
+        sample_period=1.0,
+    )
     cfg, data = model.config, model._data
     batch = data.starts[torch.randint(len(data.starts), (cfg.batch_size,), generator=torch.Generator().manual_seed(0))]
     noise = StateNoiseInjection(cfg.sigma_x, cfg.noise_mode, cfg.noise_target)
@@ -93,7 +100,7 @@ def predict(n: int = 3000) -> None:
     act_space = gym.spaces.Box(-1, 1, (ACT_DIM,), np.float32)
 
     def rmbil_policy() -> BasePolicy:
-        return RMBIL(_synthetic_demos(2, 50), observation_space=obs_space, action_space=act_space).policy
+        return RMBIL(_synthetic_demos(2, 50), observation_space=obs_space, action_space=act_space, sample_period=1.0).policy
 
     ours, sb3s = rmbil_policy(), rmbil_policy()
     sb3s.set_training_mode = lambda mode: BasePolicy.set_training_mode(sb3s, mode)
