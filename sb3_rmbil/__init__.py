@@ -1,7 +1,7 @@
 """sb3_rmbil: Robust Model-Based Imitation Learning using Neural ODE (Lin et al., ICRA 2021).
 
-``from sb3_rmbil import RMBIL`` gives the trainer; ``RMBIL(demonstrations).learn().policy`` is an SB3 policy.
-Importing the package registers the ``sb3_rmbil/*`` terrain environments with Gymnasium.
+``from sb3_rmbil import RMBIL`` gives the trainer; ``RMBIL(demonstrations, sample_period=dt).learn().policy`` is an SB3
+policy. Importing the package registers the ``sb3_rmbil/*`` terrain environments with Gymnasium.
 
 Gymnasium imports this package through its ``gymnasium.envs`` entry point at every ``import gymnasium``, so the heavy
 names (torch, SB3, imitation) are loaded lazily, on first access. It also installs the loader fix of

@@ -289,7 +289,7 @@ def from_minari(dataset: str | Any) -> list[types.TrajectoryWithRew]:
     """The episodes of a local Minari dataset as imitation trajectories (what ``RMBIL(...)`` takes).
 
     Example:
-        >>> model = RMBIL(demos.from_minari("hopper-sb3rmbil-stochastic-v0")).learn()
+        >>> model = RMBIL(demos.from_minari("hopper-sb3rmbil-stochastic-v0"), sample_period=0.008).learn()
 
     Args:
         dataset: A ``minari.MinariDataset``, or the id of a local dataset (loaded with ``minari.load_dataset``; no

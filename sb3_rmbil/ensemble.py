@@ -137,7 +137,7 @@ class RMBILEnsemble:
 
     Example:
         >>> from sb3_rmbil import RMBILEnsemble, demos
-        >>> ensemble = RMBILEnsemble(demos.load("Hopper-v4", n_episodes=10), n_members=3).learn()
+        >>> ensemble = RMBILEnsemble(demos.load("Hopper-v4", n_episodes=10), n_members=3, sample_period=0.008).learn()
         >>> action, _ = ensemble.policy.predict(obs, deterministic=True)
 
     Args:

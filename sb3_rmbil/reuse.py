@@ -37,7 +37,7 @@ class ReuseMixin:
 
         Use it to try controller, noise or generator options on one trained Neural ODE::
 
-            base = RMBIL(demos, robust_epochs=0)
+            base = RMBIL(demos, sample_period=dt, robust_epochs=0)
             base.train_dynamics()
             mbil = base.with_settings(sigma_x=0.0).learn(dynamics_epochs=0)
             rmbil = base.with_settings(sigma_x=0.25).learn(dynamics_epochs=0)

@@ -55,7 +55,7 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
 
     Example:
         >>> from sb3_rmbil import RMBIL, demos
-        >>> model = RMBIL(demos.load("Hopper-v4", n_episodes=10)).learn()
+        >>> model = RMBIL(demos.load("Hopper-v4", n_episodes=10), sample_period=0.008).learn()  # Hopper-v4: dt
         >>> action, _ = model.policy.predict(obs, deterministic=True)
 
     Args:
