@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import platform
 import shutil
 import warnings
 from collections.abc import Sequence
@@ -17,6 +18,23 @@ from benchmarks import methods as M
 from benchmarks.harness.config import HarnessConfig, UsageError
 from benchmarks.harness.storage import env_tag, read_json, write_json_once
 from sb3_rmbil import demos, experts
+
+
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo`` on Linux, else ``platform.processor()``).
+
+    Recorded in every ``fit.json`` with the torch version and thread count: one machine re-fits BC bit for bit with the
+    same thread count (checked), while a re-fit made in another session differed from its original
+    (``benchmarks/results/hopper_bc_terrains``), as kernels that differ by CPU would make it.
+    """
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
 
 
 def truncate(traj: types.TrajectoryWithRew, steps: int | None) -> types.TrajectoryWithRew:
@@ -125,6 +143,7 @@ def ensure_fit(config: HarnessConfig, env_id: str, method: str, n_demos: int, se
         info["max_demo_steps"] = config.max_demo_steps
         info["predict_us"] = M.predict_latency_us(learner.policy, trajs[0].obs[0])
         info["torch_threads"] = th.get_num_threads()
+        info["cpu"], info["torch_version"] = cpu_model(), th.__version__  # float results depend on both
         write_json_once(tmp / "fit.json", info)
         if (final / "fit.json").exists():
             # Another process on the same run folder finished this fit first: keep its fit, which cells may use.

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from benchmarks import experiments
 from benchmarks import methods as M
@@ -112,6 +113,7 @@ def test_minimal_run_writes_every_output(bc_run: hconfig.HarnessConfig) -> None:
     info = json.loads((fit / "fit.json").read_text())
     assert info["n_transitions"] == 50 and info["env_steps"] == 0 and info["expert_queries"] == 0
     assert info["fit_seconds"] > 0 and info["predict_us"] > 0
+    assert info["cpu"] and info["cpu"] != "unknown" and info["torch_version"] == torch.__version__
     cell = json.loads((run / "demos" / "cells" / "Hopper-v4" / "bc" / "n1_s0.json").read_text())
     assert len(cell["variants"]["bc"]["returns"]) == 1
     table = (run / "demos" / "table.md").read_text()
