@@ -145,7 +145,18 @@ def summarize_robustness(config: HarnessConfig) -> dict[str, Path]:
     ``normalized_terrain`` those measured on the same terrain (expert 1 and random 0 on every panel; the plot uses it).
     """
     root = config.run_dir / "robustness"
-    cells = _cells(root)
+    return write_robustness_summaries(_cells(root), root)
+
+
+def write_robustness_summaries(cells: Sequence[dict[str, Any]], root: Path) -> dict[str, Path]:
+    """The summaries of :func:`summarize_robustness` from the given cells (the learners' and the ``_expert`` /
+    ``_random`` references, whose returns normalize every learner's), written under ``root`` (replaced if present:
+    they are derived from the cells).
+
+    Returns:
+        Paths of the summary files (none without cells).
+    """
+    cells = list(cells)
     if not cells:
         return {}
     on_terrain: dict[str, dict[str, float]] = {}  # expert and random returns measured on each terrain

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import csv
 import json
 from pathlib import Path
 
 import pytest
 
 from benchmarks import combine
+from benchmarks.experiments.robustness import terrains_for
+from benchmarks.harness.storage import env_tag
 
 ENV = "PointMaze_UMaze-v3"
 FIT = dict(fit_seconds=10.0, env_steps=0, expert_queries=0, predict_us=100.0, n_transitions=6000)
@@ -78,3 +81,50 @@ def test_combine_refuses_a_missing_source_and_a_duplicate_label(tmp_path: Path) 
         combine.combined_cells(same)
     with pytest.raises(SystemExit, match="check the run folder"):
         combine.main(["--out", str(tmp_path / "out"), "--source", str(tmp_path / "a"), ENV, "dart", "dart"])
+
+
+def _robust_cell(run: Path, terrain: str, method: str, seed: int | None, returns: list[float]) -> None:
+    name = "ref.json" if seed is None else f"s{seed}.json"
+    path = run / "robustness" / "cells" / env_tag(terrain) / method / name
+    path.parent.mkdir(parents=True, exist_ok=True)
+    res = dict(returns=returns, lengths=[1000] * len(returns), falls=[False] * len(returns), distances=[1.0] * len(returns))
+    cell = dict(
+        experiment="robustness",
+        env_id="Hopper-v4",
+        terrain=terrain,
+        method=method,
+        n_demos=None if seed is None else 50,
+        seed=seed,
+        eval_seed=0,
+        termination="ignored",
+        episode_steps=1000,
+        eval_seconds=1.0,
+        fit={} if seed is None else FIT,
+        variants={method.lstrip("_"): res},
+    )
+    path.write_text(json.dumps(cell))
+
+
+def test_combine_robustness_normalizes_every_source_with_one_runs_references(tmp_path: Path) -> None:
+    a, b = tmp_path / "a", tmp_path / "b"
+    for terrain in terrains_for("Hopper-v4"):
+        for run, expert in ((a, 1000.0), (b, 2000.0)):
+            _robust_cell(run, terrain, "_expert", None, [expert] * 2)
+            _robust_cell(run, terrain, "_random", None, [0.0] * 2)
+        _robust_cell(a, terrain, "rmbil", 0, [800.0, 800.0])
+        _robust_cell(b, terrain, "bc", 0, [500.0, 500.0])
+    sources = [combine.Source(a, "Hopper-v4", "rmbil", "rmbil"), combine.Source(b, "Hopper-v4", "bc", "bc")]
+    paths = combine.combine(sources, tmp_path / "out", "robustness")  # references: the first source's run
+    with open(paths["csv"], newline="") as f:
+        rows = list(csv.DictReader(f))
+    by_method = {(r["terrain"], r["method"]): float(r["normalized_terrain"]) for r in rows}
+    assert len({t for t, _ in by_method}) == 4
+    assert {v for (t, m), v in by_method.items() if m == "bc"} == {0.5}  # a's expert (1000), not b's (2000)
+    assert {v for (t, m), v in by_method.items() if m == "rmbil"} == {0.8}
+    assert paths["plot"].exists()
+    with pytest.raises(FileExistsError, match="not empty"):
+        combine.combine(sources, tmp_path / "out", "robustness")
+    with pytest.raises(FileNotFoundError, match="pass --references"):
+        combine.combine(sources, tmp_path / "out2", "robustness", references=tmp_path / "none")
+    with pytest.raises(FileNotFoundError, match="No robustness cells"):
+        combine.combined_cells([combine.Source(a, "Hopper-v4", "dart", "dart")], "robustness")
