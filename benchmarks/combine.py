@@ -31,7 +31,7 @@ EXPERIMENTS = ("demos", "robustness")
 
 
 class Source(NamedTuple):
-    """The demos cells of one method on one env in one run, shown under ``label``."""
+    """The cells (demos or robustness) of one method on one env in one run, shown under ``label``."""
 
     run: Path
     env_id: str
