@@ -30,7 +30,7 @@ from torch import nn
 
 from sb3_rmbil.controller import clamp_actions
 from sb3_rmbil.policies import FiniteObservationPolicy, RMBILPolicy
-from sb3_rmbil.presets import PRESETS, RMBILConfig, resolve_sample_period
+from sb3_rmbil.presets import CONFIG_FIELDS, RMBILConfig, make_config, resolve_sample_period
 from sb3_rmbil.rmbil import RMBIL
 from sb3_rmbil.save_util import load_archive, save_archive
 from sb3_rmbil.training import PhaseResult
@@ -178,9 +178,9 @@ class RMBILEnsemble:
             seeds = (rng or np.random.default_rng()).integers(2**31, size=int(n_members)).tolist()
         self.seeds = _checked_seeds(seeds, int(n_members))
         if rmbil_kwargs.get("sample_period") is None:  # warn once, at the caller's line, not once per member
-            preset = PRESETS.get(rmbil_kwargs.get("preset", "default"))
-            unit = rmbil_kwargs.get("time_unit", preset.get("time_unit", RMBILConfig.time_unit))
-            rmbil_kwargs["sample_period"] = resolve_sample_period(None, unit)
+            hyperparameters = {k: v for k, v in rmbil_kwargs.items() if k in CONFIG_FIELDS}
+            config = make_config(rmbil_kwargs.get("preset", "default"), **hyperparameters)
+            rmbil_kwargs["sample_period"] = resolve_sample_period(None, config.time_unit)
         self.logger = custom_logger or imit_logger.configure(format_strs=[])
         self._demonstrations = None if demonstrations is None else list(demonstrations)
         self.members: list[RMBIL] = []

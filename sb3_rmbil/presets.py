@@ -289,6 +289,9 @@ ARCHITECTURE_FIELDS: tuple[str, ...] = (
     "generator_members",
 )
 
+#: Every field of :class:`RMBILConfig`: the hyperparameters a preset or a keyword can set.
+CONFIG_FIELDS: frozenset[str] = frozenset(f.name for f in dataclasses.fields(RMBILConfig))
+
 #: Fields that say how the trained Neural ODE is integrated: changing them changes the model the controller was
 #: trained through, so a reused Neural ODE keeps them.
 INTEGRATION_FIELDS: tuple[str, ...] = ("solver", "rtol", "atol", "substeps", "adjoint", "time_unit")
@@ -429,7 +432,6 @@ def make_config(preset: str = "default", **overrides: Any) -> RMBILConfig:
 
 def check_fields(overrides: dict[str, Any]) -> None:
     """Raises ``TypeError`` listing the valid names if a key of ``overrides`` is not a field of :class:`RMBILConfig`."""
-    fields = {f.name for f in dataclasses.fields(RMBILConfig)}
-    unknown = sorted(set(overrides) - fields)
+    unknown = sorted(set(overrides) - CONFIG_FIELDS)
     if unknown:
-        raise TypeError(f"Unknown RMBIL hyperparameter(s) {unknown}; valid names are {sorted(fields)}.")
+        raise TypeError(f"Unknown RMBIL hyperparameter(s) {unknown}; valid names are {sorted(CONFIG_FIELDS)}.")
