@@ -23,8 +23,8 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 from benchmarks.experiments.demos import demos_cells_dir, write_demos_summaries
-from benchmarks.experiments.robustness import terrains_for, write_robustness_summaries
-from benchmarks.harness.storage import env_tag, read_json
+from benchmarks.experiments.robustness import robust_cells_dir, terrains_for, write_robustness_summaries
+from benchmarks.harness.storage import read_json
 
 #: What ``--experiment`` can combine.
 EXPERIMENTS = ("demos", "robustness")
@@ -45,7 +45,7 @@ def _relabel(variant: str, method: str, label: str) -> str:
 
 
 def _robustness_folders(run: Path, env_id: str, method: str) -> list[Path]:
-    return [run / "robustness" / "cells" / env_tag(t) / method for t in terrains_for(env_id)]
+    return [robust_cells_dir(run, t, method) for t in terrains_for(env_id)]
 
 
 def combined_cells(sources: Sequence[Source], experiment: str = "demos") -> list[dict[str, Any]]:

@@ -37,9 +37,14 @@ def robust_cell_path(config: HarnessConfig, terrain: str, method: str, seed: int
     return _cell_path(config.run_dir, terrain, method, seed)
 
 
+def robust_cells_dir(run_dir: Path, terrain: str, method: str) -> Path:
+    """Folder of one method's robustness cells on one terrain in the run ``run_dir`` (``s<seed>.json``, or
+    ``ref.json`` for ``_expert`` / ``_random``)."""
+    return run_dir / "robustness" / "cells" / env_tag(terrain) / method
+
+
 def _cell_path(run_dir: Path, terrain: str, method: str, seed: int | None) -> Path:
-    name = "ref.json" if seed is None else f"s{seed}.json"
-    return run_dir / "robustness" / "cells" / env_tag(terrain) / method / name
+    return robust_cells_dir(run_dir, terrain, method) / ("ref.json" if seed is None else f"s{seed}.json")
 
 
 def terrain_references(run_dir: Path, terrain: str, steps: int) -> dict[str, float]:
