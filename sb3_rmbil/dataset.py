@@ -222,6 +222,15 @@ def split_heldout(
     return train, held
 
 
+def normalized_step_std(trajs: Sequence[types.Trajectory], obs_norm: torch.nn.Module, device: torch.device) -> torch.Tensor:
+    """Per-dimension std of one demonstrated step ``x_{t+1} - x_t`` of the normalized state over ``trajs``, floored at
+    1e-3: the scale of ``x_r - x`` for the controller's and the generator's inputs (``obs_norm`` must be fitted)."""
+    steps = torch.cat(
+        [torch.diff(obs_norm(torch.as_tensor(np.asarray(t.obs, np.float32), device=device)), dim=0) for t in trajs]
+    )
+    return steps.std(dim=0, unbiased=False).clamp_min(1e-3)
+
+
 @dataclass
 class WindowDataset:
     """All demonstrations as flat, normalized tensors, with the start index of every window of ``tau`` steps.

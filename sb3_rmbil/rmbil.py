@@ -35,6 +35,7 @@ from sb3_rmbil.dataset import (
     WindowDataset,
     action_excitation,
     check_box,
+    normalized_step_std,
     split_heldout,
     validate_demonstrations,
     warn_if_unidentifiable,
@@ -221,14 +222,7 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
         acts = torch.as_tensor(np.concatenate([np.asarray(t.acts, np.float32) for t in trajs]), device=self.device)
         self.obs_normalizer.fit(obs)
         self.act_normalizer.fit(acts)
-        # Spread of one step of the normalized state: the scale of x_r - x for the controller and generator inputs.
-        steps = torch.cat(
-            [
-                torch.diff(self.obs_normalizer(torch.as_tensor(np.asarray(t.obs, np.float32), device=self.device)), dim=0)
-                for t in trajs
-            ]
-        )
-        step_std = steps.std(dim=0, unbiased=False).clamp_min(1e-3)
+        step_std = normalized_step_std(trajs, self.obs_normalizer, self.device)  # the scale of x_r - x
         set_statistics(self.generator, step_std, self.normalized_action_bounds())
         self.controller.step_scale.copy_(step_std)
         if self.config.time_unit == "sample":

@@ -1,4 +1,5 @@
-"""Tests of :mod:`sb3_rmbil.dataset`: the offline identifiability check :func:`action_excitation` and its warning."""
+"""Tests of :mod:`sb3_rmbil.dataset`: the offline identifiability check :func:`action_excitation` and its warning, and
+the spread of one demonstrated step (:func:`normalized_step_std`)."""
 
 from __future__ import annotations
 
@@ -6,10 +7,12 @@ import warnings
 
 import numpy as np
 import pytest
+import torch
 from imitation.data import types
 
 from sb3_rmbil import RMBIL, UnidentifiableActionWarning, demos
-from sb3_rmbil.dataset import EXCITATION_WARNING, action_excitation
+from sb3_rmbil.dataset import EXCITATION_WARNING, action_excitation, normalized_step_std
+from sb3_rmbil.normalization import Normalizer
 
 
 def _trajs(noise_std: float, n: int = 20, steps: int = 200, seed: int = 0) -> list[types.Trajectory]:
@@ -48,3 +51,20 @@ def test_rmbil_warns_on_deterministic_demonstrations_only() -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error", UnidentifiableActionWarning)
         assert RMBIL(_trajs(0.5, n=3)).action_excitation > EXCITATION_WARNING
+
+
+def test_step_std_is_per_trajectory_normalized_and_floored() -> None:
+    # Two trajectories far apart: a step that crossed from one to the other would swamp dimension 0's spread.
+    ramp = np.stack([np.arange(5.0), np.zeros(5)], axis=1).astype(np.float32)  # dim 0 steps by 1, dim 1 constant
+    trajs = [
+        types.Trajectory(obs=ramp, acts=np.zeros((4, 1), np.float32), infos=None, terminal=True),
+        types.Trajectory(obs=ramp + [100.0, 0.0], acts=np.zeros((4, 1), np.float32), infos=None, terminal=True),
+    ]
+    norm = Normalizer(2)
+    norm.std.copy_(torch.tensor([2.0, 1.0]))  # dim 0 in units of 2
+    std = normalized_step_std(trajs, norm, torch.device("cpu"))
+    assert std[0].item() == pytest.approx(1e-3)  # every normalized step is 0.5: no spread, the floor
+    assert std[1].item() == pytest.approx(1e-3)
+    trajs[1] = types.Trajectory(obs=2 * ramp, acts=np.zeros((4, 1), np.float32), infos=None, terminal=True)
+    std = normalized_step_std(trajs, norm, torch.device("cpu"))
+    assert std[0].item() == pytest.approx(0.25)  # steps 0.5 and 1.0 in equal numbers
