@@ -122,22 +122,24 @@ CROSS_CPU_STEPS = 10
 def test_first_episodes_regenerate(env_id: str, kind: str) -> None:
     """Every shipped env: the TRPO experts', the zoo's and the goal tasks' (``DictObs``, one array per key).
 
-    Bit for bit on a CPU with the float kernels of the one that made the files. On another (e.g. an AMD EPYC against
-    the files' machine), torch's and numpy's kernels can differ in the last bit of an expert's action, and the MuJoCo
-    envs amplify that step by step, so the episode is then compared over its first :data:`CROSS_CPU_STEPS` steps to
-    1e-5, with the same length and outcome.
+    Bit for bit, with the expert's success, on a CPU with the float kernels of the one that made the files. On
+    another (e.g. an AMD EPYC against the files' machine), torch's and numpy's kernels can differ in the last bit of an
+    expert's action, and the MuJoCo envs amplify that step by step, so the episode is then compared over its first
+    :data:`CROSS_CPU_STEPS` steps to 1e-5 only. Its length and outcome are not compared there: a walker's 1000 steps
+    are chaotic, and on one AVX-512 EPYC Walker2d's first stochastic episode parts from the file by 1e-3 at step 201
+    and falls at step 889. The whole episode's actions are checked under teacher forcing (the test below).
     """
     first = demos.load(env_id, 1, kind=kind)[0]
     seed = int(demos.load_arrays(env_id, kind)["seeds"][0])
     obs, acts, rews, success = make_demos.rollout_episode(gym.make(env_id), experts.load(env_id), seed, kind)
-    assert success
     pairs = [(obs[key], first.obs.get(key)) for key in obs] if isinstance(obs, dict) else [(obs, first.obs)]
     if isinstance(obs, dict):
         assert set(obs) == set(first.obs.keys())
     pairs += [(acts, first.acts), (rews, first.rews)]
     if all(np.array_equal(new, shipped) for new, shipped in pairs):
+        assert success
         return
-    assert len(acts) == len(first.acts)
+    assert min(len(acts), len(first.acts)) >= CROSS_CPU_STEPS
     for new, shipped in pairs:
         np.testing.assert_allclose(new[:CROSS_CPU_STEPS], shipped[:CROSS_CPU_STEPS], rtol=1e-5, atol=1e-5)
 
