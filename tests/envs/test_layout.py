@@ -61,7 +61,8 @@ def test_slope_xml_tilts_the_incline_and_patches_a_downhill_start(slope_deg: flo
 
 def test_flat_xml_is_the_base_model() -> None:
     xml = build_terrain_xml(HOPPER_XML, TerrainLayout("flat"))
-    assert set(_geoms(xml)) == set(_geoms(ET.tostring(ET.parse(HOPPER_XML).getroot(), encoding="unicode")))
+    with open(HOPPER_XML) as fh:
+        assert set(_geoms(xml)) == set(_geoms(fh.read()))
 
 
 def test_a_model_without_a_floor_is_refused(tmp_path) -> None:
