@@ -27,6 +27,7 @@ _LEGACY: dict[str, Any] = {
     "time_unit": "period",
     "generator_members": 1,
     "generator_weight_decay": 0.0,
+    "generator_kind": "cvae",
     "eval_outer_loops": ["error"],
 }
 

@@ -181,7 +181,7 @@ def test_resume_notices_a_preset_whose_content_changed(tmp_path: Path) -> None:
         storage.open_run(config, ["rmbil"])
 
 
-@pytest.mark.parametrize("field", ["generator_weight_decay", "time_unit"])
+@pytest.mark.parametrize("field", ["generator_weight_decay", "time_unit", "generator_kind"])
 def test_resume_compares_a_field_added_later_on_what_it_means(tmp_path: Path, field: str) -> None:
     """A folder written before ``field`` existed, and one written with it at its legacy value, both resume; one written
     with another value does not."""
@@ -191,7 +191,8 @@ def test_resume_compares_a_field_added_later_on_what_it_means(tmp_path: Path, fi
     record = json.loads(stored.read_text())
     assert field not in record["config"]  # today's fingerprint leaves the legacy value out
     legacy = M.rmbil._LEGACY[field]
-    for value, resumes in ((legacy, True), ({"generator_weight_decay": 3.0, "time_unit": "sample"}[field], False)):
+    other = {"generator_weight_decay": 3.0, "time_unit": "sample", "generator_kind": "reachable"}[field]
+    for value, resumes in ((legacy, True), (other, False)):
         stored.write_text(json.dumps(dict(record, config=dict(record["config"], **{field: value}))))
         if resumes:
             storage.open_run(config, ["rmbil"])
