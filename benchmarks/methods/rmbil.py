@@ -28,6 +28,7 @@ _LEGACY: dict[str, Any] = {
     "generator_members": 1,
     "generator_weight_decay": 0.0,
     "generator_kind": "cvae",
+    "generator_action_consistency": 0.0,
     "eval_outer_loops": ["error"],
 }
 

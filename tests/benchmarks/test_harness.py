@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -15,6 +16,7 @@ from benchmarks.harness import cells, storage
 from benchmarks.harness import config as hconfig
 from benchmarks.harness.presets import HARNESS_PRESETS
 from benchmarks.methods import dart
+from sb3_rmbil.presets import RMBILConfig
 from tests.harness_settings import TINY_RMBIL
 
 #: A BC fit of a few batches on one truncated demonstration: seconds.
@@ -199,6 +201,19 @@ def test_resume_compares_a_field_added_later_on_what_it_means(tmp_path: Path, fi
         else:
             with pytest.raises(hconfig.RunSettingsError, match="config"):
                 storage.open_run(config, ["rmbil"])
+
+
+def test_every_committed_run_folder_lacks_only_fields_with_a_legacy_value() -> None:
+    """A config field added since a committed run folder was written must have its ``_LEGACY`` value, or the folder
+    refuses to resume with the same settings (as ``zoo_gac_x3`` did before ``generator_kind`` had one)."""
+    fields = {f.name for f in dataclasses.fields(RMBILConfig)}
+    records = sorted((Path(__file__).resolve().parents[2] / "benchmarks" / "results").glob("*/methods/*.json"))
+    stored = [(path, json.loads(path.read_text())) for path in records]
+    stored = [(path, record["config"]) for path, record in stored if "config" in record]
+    assert stored  # the RMBIL and MBIL records of the committed runs
+    for path, config in stored:
+        missing = fields - set(config) - set(M.rmbil._LEGACY)
+        assert not missing, f"{path} has no {sorted(missing)}: give each a _LEGACY value in benchmarks/methods/rmbil.py"
 
 
 @pytest.mark.parametrize("same_settings", [True, False])
