@@ -54,7 +54,8 @@ else:
     base.save(base_path)
 
 
-def per_dim(model, rest, height):
+def per_dim(rest, height):
+    """A noise std per state dimension: ``height`` on the torso height, ``rest`` elsewhere."""
     s = torch.full((obs_space.shape[0],), rest)
     s[0] = height
     return s
@@ -81,11 +82,11 @@ def variant(name, h_obs=None, h_gac=None, overrides=None):
     m = base.with_settings(rng=np.random.default_rng(SEED + 1), **(overrides or {}))
     t = time.perf_counter()
     if h_obs is not None:
-        sig = per_dim(m, m.config.sigma_x, h_obs)
+        sig = per_dim(m.config.sigma_x, h_obs)
         m._goal_exempt = lambda std, sig=sig: sig
     m.train_robust(progress_bar=False)
     if h_gac is not None:
-        perturbed_gac(m, per_dim(m, 0.0, h_gac))
+        perturbed_gac(m, per_dim(0.0, h_gac))
     m.__dict__.pop("_goal_exempt", None)
     m.train_generator(progress_bar=False)
     fit_s = time.perf_counter() - t
