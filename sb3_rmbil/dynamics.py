@@ -10,6 +10,10 @@ Two structures are registered in :data:`DYNAMICS_STRUCTURES`:
 
 * ``"mlp"``: ``f_theta(x, u)`` is one MLP on ``[x, u]``, as in the paper.
 * ``"input_affine"``: ``f_theta(x, u) = a_theta(x) + G_theta(x) u``, the structure Proposition 3.1 assumes.
+
+Beyond the paper, ``members > 1`` makes ``f_theta`` several fields of one structure, each from its own initial
+weights (:class:`_FieldEnsemble`): row ``i`` of a batch is integrated by member ``i % members``, so one batch of the
+controller phases is rolled out through several worlds that agree on the demonstrations and differ off them.
 """
 
 from __future__ import annotations
@@ -104,6 +108,24 @@ DYNAMICS_STRUCTURES: Registry[type[nn.Module]] = Registry(
 )
 
 
+class _FieldEnsemble(nn.Module):
+    """Several vector fields of one structure; row ``i`` of a batch is integrated by member ``i % len(members)``.
+
+    Rows are split by member, so a batch costs one field's evaluation, not one per member.
+    """
+
+    def __init__(self, members: Sequence[nn.Module]) -> None:
+        super().__init__()
+        self.members = nn.ModuleList(members)
+
+    def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        n = len(self.members)
+        out = x.new_empty(x.shape)
+        for k, field in enumerate(self.members):
+            out[k::n] = field(x[k::n], u[k::n])
+        return out
+
+
 class _StaticContext(nn.Module):
     """``f_theta`` on a state whose last ``n_static`` dimensions are a context that does not move (a goal): they are
     not inputs of the field, and their derivative is zero."""
@@ -180,10 +202,12 @@ class ActuatedNeuralODE(nn.Module):
         time_scale: Time units per unit of the model's clock (see above).
         static_dims: The last ``static_dims`` state dimensions are a context that does not move (the goal of a
             goal-conditioned task, :mod:`sb3_rmbil.goal_tasks`): ``f_theta`` neither reads them nor changes them.
+        members: Number of vector fields, each from its own initial weights; row ``i`` of a batch is integrated by
+            member ``i % members`` (:meth:`tile` gives every member every row). 1 (the paper) is one field.
 
     Raises:
-        ValueError: For an unknown solver or structure, ``substeps < 1``, ``time_scale <= 0`` or ``static_dims``
-            outside ``[0, state_dim)``.
+        ValueError: For an unknown solver or structure, ``substeps < 1``, ``time_scale <= 0``, ``members < 1`` or
+            ``static_dims`` outside ``[0, state_dim)``.
     """
 
     def __init__(
@@ -200,8 +224,11 @@ class ActuatedNeuralODE(nn.Module):
         adjoint: bool = False,
         time_scale: float = 1.0,
         static_dims: int = 0,
+        members: int = 1,
     ) -> None:
         super().__init__()
+        if members < 1:
+            raise ValueError(f"members must be >= 1, got {members}.")
         if not 0 <= static_dims < state_dim:
             raise ValueError(f"static_dims must be in [0, {state_dim}), got {static_dims}.")
         self.solver_spec = get_solver(solver)
@@ -215,7 +242,9 @@ class ActuatedNeuralODE(nn.Module):
         self.register_buffer("output_scale", torch.ones(state_dim))
         self.state_dim, self.action_dim = state_dim, action_dim
         self.solver, self.rtol, self.atol, self.substeps, self.adjoint = solver, rtol, atol, substeps, adjoint
-        self.field = field_class(state_dim, action_dim, hidden, activation)
+        self.members = int(members)
+        fields = [field_class(state_dim, action_dim, hidden, activation) for _ in range(self.members)]
+        self.field = fields[0] if self.members == 1 else _FieldEnsemble(fields)
         self.static_dims = int(static_dims)
         if static_dims:
             self.field = _StaticContext(self.field, state_dim, static_dims)
@@ -227,6 +256,11 @@ class ActuatedNeuralODE(nn.Module):
         self._one_step = None
         if self.solver_spec.one_step:
             self._one_step = _TORCHDIFFEQ_SOLVERS[solver](func=None, y0=torch.zeros(()), rtol=rtol, atol=atol)._step_func
+
+    def tile(self, rows: torch.Tensor) -> torch.Tensor:
+        """``rows`` repeated once per member along the batch dimension, so that every member integrates every row
+        (the Neural ODE's own training); ``rows`` itself with one member."""
+        return rows if self.members == 1 else rows.repeat_interleave(self.members, dim=0)
 
     def derivative(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """The time derivative of the normalized state, per unit of the caller's time."""

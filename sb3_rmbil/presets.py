@@ -137,6 +137,11 @@ class RMBILConfig:
         generator_members: CVAEs trained together on the same batches, each from its own initial weights with its
             own loss; the policy tracks the mean of their references (:class:`~sb3_rmbil.generator.CVAEEnsemble`).
             Beyond the paper: one CVAE's training noise alone can make or break a fit. 1 (the paper) trains one.
+        dynamics_members: Neural ODEs trained together in phase 1, each on every window from its own initial
+            weights; in the controller phases each window is rolled out through one of them, so the controller is
+            trained on several worlds that agree on the demonstrations and differ off them (where deterministic
+            demonstrations leave what an action does unidentified). Beyond the paper; 1 (the paper) trains one.
+            Phase 1 costs about this many times as much; the controller phases and inference do not.
         horizon_curriculum: Epochs over which the controller phases' horizon grows linearly from 1 to ``horizon``;
             0 uses ``horizon`` from the first epoch.
         windows_per_epoch: If set, an epoch is this many windows drawn with replacement, so its cost does not depend
@@ -195,6 +200,7 @@ class RMBILConfig:
     generator_weight_decay: float = 0.0
     generator_action_consistency: float = 0.0
     generator_members: int = 1
+    dynamics_members: int = 1
     horizon_curriculum: int = 0
     windows_per_epoch: int | None = None
     max_grad_norm: float | None = 10.0
@@ -226,6 +232,11 @@ class RMBILConfig:
                     raise ValueError(f"{name} must be {'>' if strict else '>='} {low}, got {value}.")
         if not 0 < self.lr_decay <= 1:
             raise ValueError(f"lr_decay must be in (0, 1], got {self.lr_decay}.")
+        if self.dynamics_members > 1 and self.generator_kind == "reachable":
+            raise ValueError(
+                "generator_kind='reachable' steps one Neural ODE, and dynamics_members > 1 trains several: use "
+                "dynamics_members=1 with it, or generator_kind='cvae'."
+            )
         if not 0 <= self.validation_fraction < 1:
             raise ValueError(f"validation_fraction must be in [0, 1), got {self.validation_fraction}.")
 
@@ -238,7 +249,7 @@ class RMBILConfig:
 _RANGES: tuple[tuple[tuple[str, ...], float, bool], ...] = (
     (("dynamics_lr", "controller_lr", "generator_lr", "rtol", "atol", "max_grad_norm"), 0, True),
     (("horizon", "batch_size", "latent_dim", "substeps", "lr_decay_every", "windows_per_epoch"), 1, False),
-    (("generator_members",), 1, False),
+    (("generator_members", "dynamics_members"), 1, False),
     (("dynamics_epochs", "controller_epochs", "robust_epochs", "generator_epochs", "horizon_curriculum"), 0, False),
     (("dynamics_tol", "controller_tol", "robust_tol", "generator_tol", "kl_weight"), 0, False),
     (("action_consistency", "generator_noise", "dynamics_weight_decay", "patience", "min_improvement"), 0, False),
@@ -287,6 +298,7 @@ ARCHITECTURE_FIELDS: tuple[str, ...] = (
     "activation",
     "latent_dim",
     "generator_members",
+    "dynamics_members",
 )
 
 #: Every field of :class:`RMBILConfig`: the hyperparameters a preset or a keyword can set.
@@ -301,6 +313,7 @@ INTEGRATION_FIELDS: tuple[str, ...] = ("solver", "rtol", "atol", "substeps", "ad
 DYNAMICS_FIELDS: tuple[str, ...] = (
     "dynamics_hidden",
     "dynamics_structure",
+    "dynamics_members",
     "activation",
     *INTEGRATION_FIELDS,
     "horizon",

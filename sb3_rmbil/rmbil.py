@@ -156,6 +156,7 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
             adjoint=cfg.adjoint,
             time_scale=self.sample_period if cfg.time_unit == "sample" else 1.0,
             static_dims=goals.goal_dim(self.goal_space) if self.goal_space is not None else 0,
+            members=cfg.dynamics_members,
         ).to(self.device)
         self.controller = NDIController(n, m, cfg.controller_hidden, cfg.activation, cfg.gain).to(self.device)
         self.generator: Generator = make_generator(
@@ -323,7 +324,7 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
             return result
 
         def loss_fn(batch: torch.Tensor, windows: WindowDataset = data) -> torch.Tensor:
-            states, actions = windows.windows(batch, cfg.horizon)
+            states, actions = map(self.dynamics.tile, windows.windows(batch, cfg.horizon))  # every member, every window
             pred = self.dynamics.rollout(states[:, 0], actions, self.sample_period)
             return torch.mean((pred[:, 1:] - states[:, 1:]) ** 2)
 

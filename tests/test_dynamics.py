@@ -100,6 +100,38 @@ def test_input_affine_structure_is_affine_in_u() -> None:
     torch.testing.assert_close(f(x, u1 + u2) - f(x, u2), f(x, u1) - f(x, torch.zeros_like(u1)))
 
 
+@pytest.mark.parametrize("structure", ["mlp", "input_affine"])
+def test_members_integrate_row_i_with_member_i_mod_n_and_tile_gives_each_member_every_row(structure: str) -> None:
+    torch.manual_seed(0)
+    model = ActuatedNeuralODE(3, 2, hidden=(16,), structure=structure, members=3)
+    members = list(model.field.members)
+    x, u = torch.randn(7, 3), torch.randn(7, 2)
+    out = model.field(x, u)
+    for i in range(7):
+        torch.testing.assert_close(out[i], members[i % 3](x[i : i + 1], u[i : i + 1])[0])
+    assert not torch.allclose(members[0](x, u), members[1](x, u))  # each from its own initial weights
+    x0, acts = torch.randn(2, 3), torch.randn(2, 4, 2)
+    tiled = model.rollout(model.tile(x0), model.tile(acts), 0.1).reshape(2, 3, 5, 3)  # (row, member, time, state)
+    for k, field in enumerate(members):
+        alone = _with_field(ActuatedNeuralODE(3, 2, hidden=(16,), structure=structure), field)
+        torch.testing.assert_close(tiled[:, k], alone.rollout(x0, acts, 0.1))
+    torch.testing.assert_close(model.tile(x0), torch.repeat_interleave(x0, 3, dim=0))
+    one = ActuatedNeuralODE(3, 2, hidden=(16,))
+    assert one.tile(x0) is x0 and not hasattr(one.field, "members")
+    with pytest.raises(ValueError, match="members must be >= 1"):
+        ActuatedNeuralODE(3, 2, members=0)
+
+
+def test_members_share_gradients_only_with_their_own_rows() -> None:
+    torch.manual_seed(0)
+    model = ActuatedNeuralODE(3, 2, hidden=(16,), members=2)
+    x, u = torch.randn(4, 3), torch.randn(4, 2)
+    model.field(x, u)[0::2].sum().backward()  # rows 0 and 2: member 0's
+    first, second = model.field.members
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in first.parameters())
+    assert all(p.grad is None or p.grad.abs().sum() == 0 for p in second.parameters())
+
+
 def test_unknown_solver_and_structure_raise() -> None:
     with pytest.raises(ValueError, match="valid names") as err:
         ActuatedNeuralODE(2, 1, solver="adams")

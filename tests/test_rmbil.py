@@ -368,6 +368,29 @@ def test_generator_members_train_an_ensemble_of_cvaes_that_save_and_load(demos, 
         RMBIL(demos, **{**FAST, "generator_members": 0})
 
 
+def test_dynamics_members_train_every_member_on_every_window_and_save_and_load(demos, tmp_path) -> None:
+    model = RMBIL(demos, rng=np.random.default_rng(3), **{**FAST, "dynamics_members": 3})
+    members = model.dynamics.field.members
+    before = [[p.clone() for p in m.parameters()] for m in members]
+    model.train_dynamics(1, progress_bar=False)
+    for member, weights in zip(members, before, strict=True):  # every member learns, not one in three
+        assert not any(torch.equal(a, b) for a, b in zip(weights, member.parameters(), strict=True))
+    model.learn(progress_bar=False)
+    obs = np.asarray(demos[0].obs[:4], np.float32)
+    model.save(tmp_path / "m.zip")
+    loaded = RMBIL.load(tmp_path / "m.zip")
+    assert loaded.config.dynamics_members == 3 and len(loaded.dynamics.field.members) == 3
+    for a, b in zip(model.dynamics.parameters(), loaded.dynamics.parameters(), strict=True):
+        torch.testing.assert_close(a, b)
+    np.testing.assert_array_equal(
+        loaded.policy.predict(obs, deterministic=True)[0], model.policy.predict(obs, deterministic=True)[0]
+    )
+    with pytest.raises(ValueError, match="dynamics_members"):
+        RMBIL(demos, **{**FAST, "dynamics_members": 0})
+    with pytest.raises(ValueError, match="dynamics_members=1"):
+        RMBIL(demos, **{**FAST, "dynamics_members": 2, "generator_kind": "reachable"})
+
+
 def test_the_reachable_generator_learns_the_actions_through_the_frozen_model_and_saves_once(demos, tmp_path) -> None:
     model = RMBIL(demos, rng=np.random.default_rng(3), **{**FAST, "generator_kind": "reachable"})
     gen = model.generator

@@ -29,6 +29,7 @@ _LEGACY: dict[str, Any] = {
     "generator_weight_decay": 0.0,
     "generator_kind": "cvae",
     "generator_action_consistency": 0.0,
+    "dynamics_members": 1,
     "eval_outer_loops": ["error"],
 }
 
