@@ -372,8 +372,13 @@ def test_dynamics_members_train_every_member_on_every_window_and_save_and_load(d
     model = RMBIL(demos, rng=np.random.default_rng(3), **{**FAST, "dynamics_members": 3})
     members = model.dynamics.field.members
     before = [[p.clone() for p in m.parameters()] for m in members]
+    starts, rollout = [], model.dynamics.rollout
+    model.dynamics.rollout = lambda x0, *args: starts.append(x0.detach()) or rollout(x0, *args)
     model.train_dynamics(1, progress_bar=False)
-    for member, weights in zip(members, before, strict=True):  # every member learns, not one in three
+    del model.dynamics.rollout
+    for x0 in starts:  # phase 1 gives every member every window: each window's start thrice in a row
+        assert len(x0) % 3 == 0 and torch.equal(x0[0::3], x0[1::3]) and torch.equal(x0[0::3], x0[2::3])
+    for member, weights in zip(members, before, strict=True):
         assert not any(torch.equal(a, b) for a, b in zip(weights, member.parameters(), strict=True))
     model.learn(progress_bar=False)
     obs = np.asarray(demos[0].obs[:4], np.float32)
