@@ -99,7 +99,8 @@ def validate_demonstrations(
         if len(acts) < max(horizon, 1):
             raise ValueError(
                 f"Demonstration {k} has {len(acts)} transitions ({len(obs)} states), but the horizon tau={horizon} "
-                f"needs at least {horizon + 1} states. Pass a smaller horizon= or longer trajectories."
+                f"needs at least {horizon + 1} states. Pass a smaller horizon= (and "
+                "controller_horizon=) or longer trajectories."
             )
 
     all_obs = np.concatenate([np.asarray(t.obs) for t in trajs])

@@ -142,8 +142,11 @@ class RMBILConfig:
             trained on several worlds that agree on the demonstrations and differ off them (where deterministic
             demonstrations leave what an action does unidentified). Beyond the paper; 1 (the paper) trains one.
             Phase 1 costs about this many times as much; the controller phases and inference do not.
-        horizon_curriculum: Epochs over which the controller phases' horizon grows linearly from 1 to ``horizon``;
-            0 uses ``horizon`` from the first epoch.
+        horizon_curriculum: Epochs over which the controller phases' horizon grows linearly from 1 to their full
+            horizon (``controller_horizon``); 0 uses the full horizon from the first epoch.
+        controller_horizon: Prediction horizon of the controller phases (2 and 3) and of their windows, or None for
+            ``horizon``. Phase 1 keeps ``horizon``, so a longer controller horizon trains through the same Neural ODE
+            (:attr:`controller_tau`). Beyond the paper, which uses one ``tau`` for both.
         windows_per_epoch: If set, an epoch is this many windows drawn with replacement, so its cost does not depend
             on the amount of data; None (the paper) makes an epoch one pass over all windows.
         max_grad_norm: Gradient-norm clipping of every phase, or None for none.
@@ -202,6 +205,7 @@ class RMBILConfig:
     generator_members: int = 1
     dynamics_members: int = 1
     horizon_curriculum: int = 0
+    controller_horizon: int | None = None
     windows_per_epoch: int | None = None
     max_grad_norm: float | None = 10.0
     validation_fraction: float = 0.0
@@ -240,6 +244,11 @@ class RMBILConfig:
         if not 0 <= self.validation_fraction < 1:
             raise ValueError(f"validation_fraction must be in [0, 1), got {self.validation_fraction}.")
 
+    @property
+    def controller_tau(self) -> int:
+        """The controller phases' horizon: ``controller_horizon``, or ``horizon`` where it is None."""
+        return self.horizon if self.controller_horizon is None else self.controller_horizon
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-serializable view (tuples become lists)."""
         return dataclasses.asdict(self)
@@ -248,8 +257,8 @@ class RMBILConfig:
 #: Bounds of the numeric fields: ``(names, lower bound, strict)``; None (where allowed) is not checked.
 _RANGES: tuple[tuple[tuple[str, ...], float, bool], ...] = (
     (("dynamics_lr", "controller_lr", "generator_lr", "rtol", "atol", "max_grad_norm"), 0, True),
-    (("horizon", "batch_size", "latent_dim", "substeps", "lr_decay_every", "windows_per_epoch"), 1, False),
-    (("generator_members", "dynamics_members"), 1, False),
+    (("horizon", "controller_horizon", "batch_size", "latent_dim", "substeps", "lr_decay_every"), 1, False),
+    (("windows_per_epoch", "generator_members", "dynamics_members"), 1, False),
     (("dynamics_epochs", "controller_epochs", "robust_epochs", "generator_epochs", "horizon_curriculum"), 0, False),
     (("dynamics_tol", "controller_tol", "robust_tol", "generator_tol", "kl_weight"), 0, False),
     (("action_consistency", "generator_noise", "dynamics_weight_decay", "patience", "min_improvement"), 0, False),

@@ -43,8 +43,8 @@ class ReuseMixin:
             rmbil = base.with_settings(sigma_x=0.25).learn(dynamics_epochs=0)
 
         What depends on a setting follows it: a new training ``gain`` rescales the controller's input (and becomes
-        the policy's gain), a new ``horizon`` or ``validation_fraction`` rebuilds the training and held-out windows.
-        The copy keeps this model's history.
+        the policy's gain), a new ``horizon``, ``controller_horizon`` or ``validation_fraction`` rebuilds the
+        training and held-out windows. The copy keeps this model's history.
 
         Args:
             rng: Random generator of the copy (default: a copy of this model's, so both draw the same batches).
@@ -75,7 +75,8 @@ class ReuseMixin:
             copy_._torch_gen.manual_seed(int(rng.integers(2**31)))
         if custom_logger is not None:
             copy_._logger = custom_logger
-        reshaped = any(getattr(config, k) != getattr(self.config, k) for k in ("horizon", "validation_fraction"))
+        windows = ("horizon", "controller_horizon", "validation_fraction")
+        reshaped = any(getattr(config, k) != getattr(self.config, k) for k in windows)
         if copy_._trajectories and reshaped:
             copy_._build_windows(copy_._trajectories)  # validated and flat already
         return copy_

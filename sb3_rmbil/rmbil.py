@@ -117,6 +117,8 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
         self._torch_gen = torch.Generator(device=self.device).manual_seed(int(self.rng.integers(2**31)))
         self._data: WindowDataset | None = None
         self._val: WindowDataset | None = None  # held-out windows (validation_fraction), None without
+        self._ctrl_data: WindowDataset | None = None  # the same, with windows of the controller phases' horizon
+        self._ctrl_val: WindowDataset | None = None
         self._fitted_statistics = False
         self._policy: RMBILPolicy | None = None
         self._goal_policy: goals.GoalConditionedPolicy | None = None
@@ -196,7 +198,7 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
             demonstrations, self.goal_space, flat_model=self.observation_space is not None and self.goal_space is None
         )
         trajs, obs_space, act_space = validate_demonstrations(
-            demonstrations, self.config.horizon, self.observation_space, self.action_space
+            demonstrations, max(self.config.horizon, self.config.controller_tau), self.observation_space, self.action_space
         )
         if self._policy is None:
             self._build(obs_space, act_space)
@@ -211,11 +213,19 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
         """The training and held-out windows of validated, flat ``trajs`` (kept, to rebuild them for new settings)."""
         self._trajectories = trajs
         train, held = split_heldout(trajs, self.config.validation_fraction, self.config.horizon)
-        build = lambda part: WindowDataset.build(  # noqa: E731
-            part, self.config.horizon, self.obs_normalizer, self.act_normalizer, self.device
+        build = lambda part, tau: WindowDataset.build(  # noqa: E731
+            part, tau, self.obs_normalizer, self.act_normalizer, self.device
         )
-        self._data = build(train)
-        self._val = build(held) if held else None
+        self._data, self._val = build(train, self.config.horizon), build(held, self.config.horizon) if held else None
+        self._ctrl_data, self._ctrl_val = self._data, self._val
+        if self.config.controller_tau != self.config.horizon:  # phase 1 keeps its windows
+            self._ctrl_data = build(train, self.config.controller_tau)
+            self._ctrl_val = build(held, self.config.controller_tau) if held else None
+            if len(self._ctrl_data.starts) == 0:
+                raise ValueError(
+                    f"No training window is controller_horizon={self.config.controller_tau} steps long: pass a smaller "
+                    "controller_horizon or validation_fraction, or longer demonstrations."
+                )
 
     @torch.no_grad()
     def _fit_statistics(self, trajs: Sequence[types.Trajectory]) -> None:
@@ -264,8 +274,9 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
         """``L_phi(tau)`` (``L'_phi(tau)`` with noise) plus the optional action-consistency term, on the training
         windows ``batch`` (or those of ``data``)."""
         cfg = self.config
-        data = data or self._require_data()
-        horizon = cfg.horizon if data is self._val else self._controller_horizon
+        self._require_data()
+        data = data or self._ctrl_data
+        horizon = cfg.controller_tau if data is self._ctrl_val else self._controller_horizon
         states, actions = data.windows(batch, horizon)
         pred, _ = closed_loop_rollout(
             self.dynamics,
@@ -286,28 +297,29 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
 
     @property
     def _controller_horizon(self) -> int:
-        return self._curriculum_horizon or self.config.horizon
+        return self._curriculum_horizon or self.config.controller_tau
 
     def _curriculum(self, epoch: int) -> None:
-        """Horizon of the controller phases at ``epoch``: grows from 1 to ``horizon`` over ``horizon_curriculum``."""
-        cfg = self.config
-        ramp = cfg.horizon_curriculum
-        self._curriculum_horizon = cfg.horizon if ramp == 0 else min(cfg.horizon, 1 + (cfg.horizon - 1) * epoch // ramp)
+        """Horizon of the controller phases at ``epoch``: grows from 1 to ``controller_tau`` over ``horizon_curriculum``."""
+        tau, ramp = self.config.controller_tau, self.config.horizon_curriculum
+        self._curriculum_horizon = tau if ramp == 0 else min(tau, 1 + (tau - 1) * epoch // ramp)
 
     def _controller_phase(self, name: str, n_epochs: int, tol: float, noise: StateNoiseInjection | None) -> Phase:
+        self._require_data()
         return Phase(
             name,
             self.controller,
             self.config.controller_lr,
             n_epochs,
             tol * self._tol_scale,
-            self._require_data().starts,
+            self._ctrl_data.starts,
             lambda batch: self._tracking_loss(batch, noise),
             diagnostics=self._controller_diagnostics,
             on_epoch=self._curriculum if noise is None else None,
-            may_stop=lambda: self._controller_horizon == self.config.horizon,  # no early stop mid-curriculum
+            may_stop=lambda: self._controller_horizon == self.config.controller_tau,  # no early stop mid-curriculum
             validation=self._validation(
-                lambda batch, gen: self._tracking_loss(batch, noise and noise.drawn_by(gen), self._val)
+                lambda batch, gen: self._tracking_loss(batch, noise and noise.drawn_by(gen), self._ctrl_val),
+                self._ctrl_val and self._ctrl_val.starts,
             ),
         )
 
@@ -337,7 +349,7 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
             data.starts,
             loss_fn,
             weight_decay=cfg.dynamics_weight_decay,
-            validation=self._validation(lambda batch, _: loss_fn(batch, self._val)),
+            validation=self._validation(lambda batch, _: loss_fn(batch, self._val), self._val and self._val.starts),
         )
         return self._run(phase, progress_bar)
 
@@ -400,7 +412,7 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
             loss_fn,
             diagnostics=self._generator_diagnostics,
             weight_decay=cfg.generator_weight_decay,
-            validation=self._validation(reference_error, pairs=True),
+            validation=self._validation(reference_error, self._val and self._val.pairs),
         )
         with frozen([self.controller, self.dynamics]):  # the reachable generator steps the model
             return self._run(phase, progress_bar)
@@ -433,12 +445,12 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
         return float(torch.mean(self.controller.step_scale**2))
 
     def _validation(
-        self, loss_fn: Callable[[torch.Tensor, torch.Generator], torch.Tensor], pairs: bool = False
+        self, loss_fn: Callable[[torch.Tensor, torch.Generator], torch.Tensor], held: torch.Tensor | None
     ) -> Callable[[], float] | None:
-        """:func:`~sb3_rmbil.training.heldout_loss` on the held-out windows (pairs with ``pairs``); None without."""
-        if self._val is None:
+        """:func:`~sb3_rmbil.training.heldout_loss` on the held-out starts (or pairs) ``held``; None without any."""
+        if held is None or len(held) == 0:
             return None
-        return heldout_loss(self._val.pairs if pairs else self._val.starts, loss_fn, self.config.batch_size)
+        return heldout_loss(held, loss_fn, self.config.batch_size)
 
     @torch.no_grad()
     def _diagnostic_batch(self, size: int = 2048) -> torch.Tensor:

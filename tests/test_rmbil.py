@@ -310,6 +310,36 @@ def test_horizon_curriculum_grows_to_the_full_horizon(demos) -> None:
     assert model._controller_horizon == 6  # reset after the phase
 
 
+def test_controller_horizon_lengthens_the_controller_windows_only(demos, tmp_path) -> None:
+    longer = RMBIL(demos, rng=np.random.default_rng(3), **{**FAST, "horizon": 4, "controller_horizon": 7})
+    base = RMBIL(demos, rng=np.random.default_rng(3), **{**FAST, "horizon": 4})
+    for model in (longer, base):
+        model.train_dynamics(progress_bar=False)
+    for a, b in zip(longer.dynamics.parameters(), base.dynamics.parameters(), strict=True):
+        assert torch.equal(a, b)  # phase 1 keeps its horizon and its windows
+    # every controller window lies inside one demonstration: 3 fewer starts a demonstration than phase 1's
+    assert len(longer._ctrl_data.starts) == len(longer._data.starts) - 3 * len(demos)
+    seen, windows = [], longer._ctrl_data.windows
+    longer._ctrl_data.windows = lambda idx, horizon: seen.append((idx, horizon)) or windows(idx, horizon)
+    longer.train_controller(1, progress_bar=False)
+    longer.train_robust(1, progress_bar=False)
+    del longer._ctrl_data.windows
+    assert seen and {h for _, h in seen} == {7}
+    assert all(bool(torch.isin(idx, longer._ctrl_data.starts).all()) for idx, _ in seen)
+    # the same fit as a copy given the longer horizon after phase 1 (the route of hopper_horizon_probe)
+    copy_ = base.with_settings(horizon=7)
+    copy_.train_controller(1, progress_bar=False)
+    copy_.train_robust(1, progress_bar=False)
+    for a, b in zip(longer.controller.parameters(), copy_.controller.parameters(), strict=True):
+        assert torch.equal(a, b)
+    longer.save(tmp_path / "m.zip")
+    assert RMBIL.load(tmp_path / "m.zip").config.controller_tau == 7
+    with pytest.raises(ValueError, match="controller_horizon"):
+        RMBIL(demos, **{**FAST, "controller_horizon": 0})
+    with pytest.raises(ValueError, match="controller_horizon"):
+        RMBIL(demos, **{**FAST, "controller_horizon": len(demos[0].acts) + 1})
+
+
 def test_generator_noise_option_trains(demos) -> None:
     model = RMBIL(demos, **{**FAST, "generator_noise": 0.3})
     assert model.train_generator(2, progress_bar=False).status in ("max_epochs", "converged")

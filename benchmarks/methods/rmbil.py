@@ -30,6 +30,7 @@ _LEGACY: dict[str, Any] = {
     "generator_kind": "cvae",
     "generator_action_consistency": 0.0,
     "dynamics_members": 1,
+    "controller_horizon": None,
     "eval_outer_loops": ["error"],
 }
 
