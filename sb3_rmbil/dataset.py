@@ -275,3 +275,36 @@ class WindowDataset:
         """States ``(B, tau + 1, obs_dim)`` and actions ``(B, tau, act_dim)`` of the windows starting at ``idx``."""
         rows = idx[:, None] + torch.arange(horizon + 1, device=idx.device)
         return self.states[rows], self.actions[rows[:, :-1]]
+
+
+def phase_windows(
+    trajs: Sequence[types.Trajectory],
+    fraction: float,
+    horizon: int,
+    controller_horizon: int,
+    obs_norm,
+    act_norm,
+    device: torch.device,
+) -> tuple[WindowDataset, WindowDataset | None, WindowDataset, WindowDataset | None]:
+    """The training and held-out windows of phase 1 (``horizon`` steps) and of the controller phases
+    (``controller_horizon`` steps; the same objects when the two are equal), split by :func:`split_heldout` at
+    phase 1's horizon, so that phase 1's windows do not depend on ``controller_horizon``.
+
+    Returns:
+        ``(training, held-out, controller training, controller held-out)``; a held-out set is None without one.
+
+    Raises:
+        ValueError: If no training window is ``controller_horizon`` steps long.
+    """
+    train, held = split_heldout(trajs, fraction, horizon)
+    build = lambda part, tau: WindowDataset.build(part, tau, obs_norm, act_norm, device)  # noqa: E731
+    data, val = build(train, horizon), build(held, horizon) if held else None
+    if controller_horizon == horizon:
+        return data, val, data, val
+    ctrl_data, ctrl_val = build(train, controller_horizon), build(held, controller_horizon) if held else None
+    if len(ctrl_data.starts) == 0:
+        raise ValueError(
+            f"No training window is controller_horizon={controller_horizon} steps long: pass a smaller "
+            "controller_horizon or validation_fraction, or longer demonstrations."
+        )
+    return data, val, ctrl_data, ctrl_val

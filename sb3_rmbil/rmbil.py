@@ -36,7 +36,7 @@ from sb3_rmbil.dataset import (
     action_excitation,
     check_box,
     normalized_step_std,
-    split_heldout,
+    phase_windows,
     validate_demonstrations,
     warn_if_unidentifiable,
 )
@@ -211,21 +211,16 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
 
     def _build_windows(self, trajs: list[types.Trajectory]) -> None:
         """The training and held-out windows of validated, flat ``trajs`` (kept, to rebuild them for new settings)."""
-        self._trajectories = trajs
-        train, held = split_heldout(trajs, self.config.validation_fraction, self.config.horizon)
-        build = lambda part, tau: WindowDataset.build(  # noqa: E731
-            part, tau, self.obs_normalizer, self.act_normalizer, self.device
+        self._trajectories, cfg = trajs, self.config
+        self._data, self._val, self._ctrl_data, self._ctrl_val = phase_windows(
+            trajs,
+            cfg.validation_fraction,
+            cfg.horizon,
+            cfg.controller_tau,
+            self.obs_normalizer,
+            self.act_normalizer,
+            self.device,
         )
-        self._data, self._val = build(train, self.config.horizon), build(held, self.config.horizon) if held else None
-        self._ctrl_data, self._ctrl_val = self._data, self._val
-        if self.config.controller_tau != self.config.horizon:  # phase 1 keeps its windows
-            self._ctrl_data = build(train, self.config.controller_tau)
-            self._ctrl_val = build(held, self.config.controller_tau) if held else None
-            if len(self._ctrl_data.starts) == 0:
-                raise ValueError(
-                    f"No training window is controller_horizon={self.config.controller_tau} steps long: pass a smaller "
-                    "controller_horizon or validation_fraction, or longer demonstrations."
-                )
 
     @torch.no_grad()
     def _fit_statistics(self, trajs: Sequence[types.Trajectory]) -> None:

@@ -11,7 +11,7 @@ import torch
 from imitation.data import types
 
 from sb3_rmbil import RMBIL, UnidentifiableActionWarning, demos
-from sb3_rmbil.dataset import EXCITATION_WARNING, action_excitation, normalized_step_std
+from sb3_rmbil.dataset import EXCITATION_WARNING, action_excitation, normalized_step_std, phase_windows
 from sb3_rmbil.normalization import Normalizer
 
 
@@ -68,3 +68,16 @@ def test_step_std_is_per_trajectory_normalized_and_floored() -> None:
     trajs[1] = types.Trajectory(obs=2 * ramp, acts=np.zeros((4, 1), np.float32), infos=None, terminal=True)
     std = normalized_step_std(trajs, norm, torch.device("cpu"))
     assert std[0].item() == pytest.approx(0.25)  # steps 0.5 and 1.0 in equal numbers
+
+
+def test_phase_windows_split_at_phase_one_horizon_and_lengthen_only_the_controller_windows() -> None:
+    trajs, cpu = _trajs(0.1, n=3, steps=40), torch.device("cpu")
+    obs_norm, act_norm = Normalizer(3), Normalizer(1)
+    data, val, ctrl, ctrl_val = phase_windows(trajs, 0.25, 4, 4, obs_norm, act_norm, cpu)
+    assert ctrl is data and ctrl_val is val  # one horizon: one set of windows
+    longer = phase_windows(trajs, 0.25, 4, 8, obs_norm, act_norm, cpu)
+    torch.testing.assert_close(longer[0].starts, data.starts)  # phase 1's windows do not move
+    torch.testing.assert_close(longer[1].starts, val.starts)
+    assert len(longer[2].starts) == len(data.starts) - 4 * 3 and len(longer[3].starts) == len(val.starts) - 4 * 3
+    with pytest.raises(ValueError, match="controller_horizon=31"):  # 40 steps: 30 in training, 10 held out
+        phase_windows(trajs, 0.25, 4, 31, obs_norm, act_norm, cpu)
