@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from benchmarks import methods as M
+from benchmarks.experiments.robustness import terrains_for
 from benchmarks.harness.cells import demo_indices, load_demos, n_shipped
 from benchmarks.methods.evaluation import env_spaces
 from benchmarks.seeds import TUNE_EVAL_SEED, eval_seed
@@ -37,7 +38,7 @@ OUT = Path(f"/tmp/horizon_probe{'_quick' if QUICK else ''}/s{SEED}")
 OUT.mkdir(parents=True, exist_ok=True)
 EPISODES = 2 if QUICK else 20
 Q = dict(dynamics_epochs=1, controller_epochs=1, robust_epochs=1, generator_epochs=1, windows_per_epoch=512) if QUICK else {}
-TERRAINS = ["Hopper-v4", "sb3_rmbil/HopperUneven-v0", "sb3_rmbil/HopperSlope05-v0", "sb3_rmbil/HopperSlope10-v0"]
+TERRAINS = terrains_for(ENV)  # the flat env, then its terrains (the robustness experiment's list)
 
 name = f"h{HORIZON}c{CURRICULUM}"
 demos = load_demos(ENV, demo_indices(50, SEED, n_shipped(ENV, "stochastic")), "stochastic")
