@@ -1,6 +1,9 @@
-"""Shared fixtures: single-threaded torch (as imitation's test-suite does), a seeded rng, trained toy models."""
+"""Shared fixtures: single-threaded torch (as imitation's test-suite does), a private temp dir, a seeded rng, trained
+toy models."""
 
 from __future__ import annotations
+
+import tempfile
 
 import numpy as np
 import pytest
@@ -13,6 +16,20 @@ from tests import input_affine
 @pytest.fixture(autouse=True, scope="session")
 def _single_thread() -> None:
     torch.set_num_threads(1)
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _private_tempdir(tmp_path_factory: pytest.TempPathFactory):
+    """This process's temp files go under pytest's base temp, which pytest prunes (it keeps the last 3 runs).
+
+    gymnasium-robotics 1.2.4 writes each PointMaze model to ``<tempdir>/ant_maze<time>.xml`` and never removes it
+    (fixed upstream after 1.2.4, Gymnasium-Robotics PR #308), so without this every test run left 22 files in /tmp.
+    Only ``tempfile.tempdir`` is set, not ``TMPDIR``: Ray's socket paths must stay short.
+    """
+    before = tempfile.tempdir
+    tempfile.tempdir = str(tmp_path_factory.mktemp("tempfile"))
+    yield
+    tempfile.tempdir = before
 
 
 @pytest.fixture
