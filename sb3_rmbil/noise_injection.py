@@ -74,3 +74,14 @@ class StateNoiseInjection:
             return x
         eps = torch.randn(x.shape, generator=self.generator, dtype=x.dtype, device=x.device)
         return x + eps * self.sigma_x
+
+
+def goal_exempt(std: float, state_dim: int, static_dims: int, device: torch.device | str) -> float | torch.Tensor:
+    """A noise standard deviation on a normalized state of ``state_dim`` entries: ``std`` itself, or where the last
+    ``static_dims`` entries are a goal (``sb3_rmbil.goals``), ``std`` per dimension with 0 on the goal's, since a
+    goal is a given context that no disturbance moves."""
+    if not static_dims:
+        return std
+    per_dim = torch.full((state_dim,), std, device=device)
+    per_dim[-static_dims:] = 0.0
+    return per_dim

@@ -18,7 +18,7 @@ Its :attr:`RMBIL.policy` is an SB3 policy running decoder + controller only (``s
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -43,7 +43,7 @@ from sb3_rmbil.dataset import (
 from sb3_rmbil.dynamics import ActuatedNeuralODE
 from sb3_rmbil.generator import Generator, make_generator, set_statistics
 from sb3_rmbil.model_file import ModelFileMixin
-from sb3_rmbil.noise_injection import StateNoiseInjection
+from sb3_rmbil.noise_injection import StateNoiseInjection, goal_exempt
 from sb3_rmbil.normalization import Normalizer
 from sb3_rmbil.policies import RMBILPolicy
 from sb3_rmbil.presets import RMBILConfig, make_config, resolve_sample_period
@@ -312,9 +312,10 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
             diagnostics=self._controller_diagnostics,
             on_epoch=self._curriculum if noise is None else None,
             may_stop=lambda: self._controller_horizon == self.config.controller_tau,  # no early stop mid-curriculum
-            validation=self._validation(
-                lambda batch, gen: self._tracking_loss(batch, noise and noise.drawn_by(gen), self._ctrl_val),
+            validation=heldout_loss(
                 self._ctrl_val and self._ctrl_val.starts,
+                lambda batch, gen: self._tracking_loss(batch, noise and noise.drawn_by(gen), self._ctrl_val),
+                self.config.batch_size,
             ),
         )
 
@@ -344,7 +345,7 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
             data.starts,
             loss_fn,
             weight_decay=cfg.dynamics_weight_decay,
-            validation=self._validation(lambda batch, _: loss_fn(batch, self._val), self._val and self._val.starts),
+            validation=heldout_loss(self._val and self._val.starts, lambda b, _: loss_fn(b, self._val), cfg.batch_size),
         )
         return self._run(phase, progress_bar)
 
@@ -367,7 +368,7 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
         cfg = self.config
         self._require_data()
         n_epochs = 0 if cfg.sigma_x == 0 else (cfg.robust_epochs if n_epochs is None else n_epochs)
-        sigma = self._goal_exempt(cfg.sigma_x)
+        sigma = goal_exempt(cfg.sigma_x, self.observation_space.shape[0], self.dynamics.static_dims, self.device)
         noise = StateNoiseInjection(sigma, cfg.noise_mode, cfg.noise_target, generator=self._torch_gen)
         with frozen([self.dynamics]):
             return self._run(self._controller_phase("robust", n_epochs, cfg.robust_tol, noise), progress_bar)
@@ -383,7 +384,7 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
             ref = self.generator.reference(self._val.states[batch], deterministic=True)
             return torch.mean((ref - self._val.states[batch + 1]) ** 2)
 
-        noise_scale = self._goal_exempt(cfg.generator_noise)
+        noise_scale = goal_exempt(cfg.generator_noise, self.observation_space.shape[0], self.dynamics.static_dims, self.device)
         bounds = self.normalized_action_bounds()
 
         def loss_fn(batch: torch.Tensor) -> torch.Tensor:
@@ -407,7 +408,7 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
             loss_fn,
             diagnostics=self._generator_diagnostics,
             weight_decay=cfg.generator_weight_decay,
-            validation=self._validation(reference_error, self._val and self._val.pairs),
+            validation=heldout_loss(self._val and self._val.pairs, reference_error, cfg.batch_size),
         )
         with frozen([self.controller, self.dynamics]):  # the reachable generator steps the model
             return self._run(phase, progress_bar)
@@ -422,15 +423,6 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
         u = self.controller.track(x, self.generator.reference(x, deterministic=True), self.config.gain)
         return torch.mean((clamp_actions(u, bounds) - data.actions[batch]) ** 2)
 
-    def _goal_exempt(self, std: float) -> float | torch.Tensor:
-        """A noise standard deviation on the normalized state: ``std`` itself, or for a goal-conditioned model ``std``
-        per dimension with 0 on the goal's, since a goal is a given context that no disturbance moves."""
-        if not self.dynamics.static_dims:
-            return std
-        per_dim = torch.full((self.observation_space.shape[0],), std, device=self.device)
-        per_dim[-self.dynamics.static_dims :] = 0.0
-        return per_dim
-
     @property
     def _tol_scale(self) -> float:
         """What a state-error tolerance is multiplied by: 1, or with ``tol_unit="step"`` the mean variance of one
@@ -438,14 +430,6 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
         if self.config.tol_unit == "absolute":
             return 1.0
         return float(torch.mean(self.controller.step_scale**2))
-
-    def _validation(
-        self, loss_fn: Callable[[torch.Tensor, torch.Generator], torch.Tensor], held: torch.Tensor | None
-    ) -> Callable[[], float] | None:
-        """:func:`~sb3_rmbil.training.heldout_loss` on the held-out starts (or pairs) ``held``; None without any."""
-        if held is None or len(held) == 0:
-            return None
-        return heldout_loss(held, loss_fn, self.config.batch_size)
 
     @torch.no_grad()
     def _diagnostic_batch(self, size: int = 2048) -> torch.Tensor:

@@ -223,14 +223,17 @@ VALIDATION_ITEMS = 4096
 
 
 def heldout_loss(
-    items: torch.Tensor, loss_fn: Callable[[torch.Tensor, torch.Generator], torch.Tensor], batch_size: int
-) -> Callable[[], float]:
+    items: torch.Tensor | None, loss_fn: Callable[[torch.Tensor, torch.Generator], torch.Tensor], batch_size: int
+) -> Callable[[], float] | None:
     """A :attr:`Phase.validation`: the mean of ``loss_fn(indices, generator)`` over ``items`` (held-out window starts
-    or pairs; at most :data:`VALIDATION_ITEMS` of them, the same ones every time), without gradients.
+    or pairs; at most :data:`VALIDATION_ITEMS` of them, the same ones every time), without gradients; None (no
+    validation) when there are no ``items``.
 
     The generator is re-seeded at every call, so that a loss with noise (the robust phase) compares epochs on the
     same draws.
     """
+    if items is None or len(items) == 0:
+        return None
     device = items.device
     if len(items) > VALIDATION_ITEMS:
         pick = torch.Generator(device=device).manual_seed(54321)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from sb3_rmbil.noise_injection import StateNoiseInjection
+from sb3_rmbil.noise_injection import StateNoiseInjection, goal_exempt
 from tests import input_affine
 
 
@@ -61,3 +61,12 @@ def test_bad_noise_settings_raise() -> None:
         StateNoiseInjection(0.1, mode="sometimes")
     with pytest.raises(ValueError, match="Unknown noise target .*valid names are"):
         StateNoiseInjection(0.1, target="weights")
+
+
+def test_goal_exempt_zeroes_the_noise_on_a_goals_dims_only() -> None:
+    assert goal_exempt(0.3, 5, 0, "cpu") == 0.3  # no goal: the scalar itself
+    per_dim = goal_exempt(0.3, 5, 2, "cpu")
+    assert torch.equal(per_dim, torch.tensor([0.3, 0.3, 0.3, 0.0, 0.0]))
+    x = torch.zeros(1000, 5)
+    noisy = StateNoiseInjection(per_dim, "every_step", generator=torch.Generator().manual_seed(0))(x, 0)
+    assert torch.all(noisy[:, 3:] == 0) and torch.all(noisy[:, :3].std(0) > 0.25)

@@ -151,6 +151,16 @@ def test_windows_never_cross_a_trajectory_boundary() -> None:
     assert torch.all(data.states[data.pairs + 1, 0] - data.states[data.pairs, 0] == 1)
 
 
+def test_heldout_loss_is_none_without_held_out_items_and_fixed_draws_with_them() -> None:
+    def loss_fn(batch: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+        return batch.float().mean() + torch.rand((), generator=gen)
+
+    assert training.heldout_loss(None, loss_fn, 4) is None
+    assert training.heldout_loss(torch.arange(0), loss_fn, 4) is None
+    validate = training.heldout_loss(torch.arange(10), loss_fn, 4)
+    assert validate is not None and validate() == validate()  # re-seeded: the same draws every call
+
+
 def test_early_stopping_keeps_the_best_held_out_epoch() -> None:
     layer = torch.nn.Linear(1, 1, bias=False)
     torch.nn.init.constant_(layer.weight, 1.0)
