@@ -4,6 +4,7 @@ toy models."""
 from __future__ import annotations
 
 import tempfile
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -19,7 +20,7 @@ def _single_thread() -> None:
 
 
 @pytest.fixture(autouse=True, scope="session")
-def _private_tempdir(tmp_path_factory: pytest.TempPathFactory):
+def _private_tempdir(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
     """This process's temp files go under pytest's base temp, which pytest prunes (it keeps the last 3 runs).
 
     gymnasium-robotics 1.2.4 writes each PointMaze model to ``<tempdir>/ant_maze<time>.xml`` and never removes it
