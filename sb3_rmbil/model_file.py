@@ -1,13 +1,15 @@
 """The RMBIL model file: what :meth:`RMBIL.save` writes and :meth:`RMBIL.load` reads (a mixin of the trainer).
 
 A model file is a pickle-free archive (:mod:`sb3_rmbil.save_util`) holding the hyperparameters, the spaces, the sample
-period, the inference gain and outer loop as JSON, and the normalizers and the three networks as tensors.
+period, the inference gain and outer loop and the training phases' results (``history``) as JSON, and the normalizers
+and the three networks as tensors.
 ``archive_parts`` and ``from_archive_parts`` give the same two halves to containers that store several models in one
 file (:class:`sb3_rmbil.ensemble.RMBILEnsemble`). Files of older versions are converted on load.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
@@ -21,6 +23,7 @@ from stable_baselines3.common.utils import get_device
 from sb3_rmbil import goals
 from sb3_rmbil.presets import PRESETS
 from sb3_rmbil.save_util import box_from_json, box_to_json, load_archive, save_archive
+from sb3_rmbil.training import PhaseResult
 
 if TYPE_CHECKING:  # pragma: no cover
     from sb3_rmbil.rmbil import RMBIL
@@ -61,6 +64,7 @@ class ModelFileMixin:
             "position_dims": None if self.policy.position_dims is None else list(self.policy.position_dims),
             **({"goal_space": goals.space_to_json(self.goal_space)} if self.goal_space is not None else {}),
             "fitted_statistics": self._fitted_statistics,
+            "history": [dataclasses.asdict(r) for r in self.history],
         }
         return meta, {name: getattr(self, name).state_dict() for name in PARTS}
 
@@ -139,6 +143,8 @@ class ModelFileMixin:
         model.policy.position_dims = meta.get("position_dims")  # before the loop that may need them
         model.policy.outer_loop = meta.get("outer_loop", "error")  # files from before the outer loop: Eq. (5)
         model._fitted_statistics = bool(meta.get("fitted_statistics", True))
+        # What the phases did and cost (files from before it: none recorded).
+        model.history = [PhaseResult(**r) for r in meta.get("history", [])]
         if demonstrations is not None:
             model.set_demonstrations(demonstrations)
         return model

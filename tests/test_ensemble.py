@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import warnings
 
 import numpy as np
@@ -14,8 +16,7 @@ from stable_baselines3.common.policies import BasePolicy
 from sb3_rmbil import RMBIL, RMBILEnsemble
 from sb3_rmbil.presets import SamplePeriodWarning
 from tests import input_affine
-
-FAST = dict(preset="tiny", horizon=4, dynamics_epochs=2, controller_epochs=1, robust_epochs=1, generator_epochs=1)
+from tests.harness_settings import FAST
 
 
 @pytest.fixture(scope="module")
@@ -138,7 +139,9 @@ def test_checkpoint_dir_saves_each_member_and_resumes(tmp_path, demos, spaces) -
     logger = imit_logger.configure(format_strs=[])
     resumed = RMBILEnsemble(demos, n_members=2, seeds=[0, 7], custom_logger=logger, **spaces, **FAST)
     resumed.learn(progress_bar=False, checkpoint_dir=tmp_path)
-    assert resumed.members[0].history == [] and len(resumed.members[1].history) == 4  # loaded, trained
+    # Member 0 was loaded, with the phases it ran when trained; member 1 was trained again.
+    phases = [[dataclasses.asdict(r) for r in m.history] for m in (first.members[0], resumed.members[0])]
+    assert json.dumps(phases[0]) == json.dumps(phases[1]) and len(resumed.members[1].history) == 4
     assert resumed.resumed == [0]
     obs = _obs(demos)
     np.testing.assert_array_equal(

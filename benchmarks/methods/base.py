@@ -83,7 +83,8 @@ class Learner(abc.ABC):
         Returns:
             Info dict with at least ``fit_seconds``, ``env_steps`` (environment transitions used in training),
             ``expert_queries`` (expert actions requested in training), ``n_demos``, ``n_transitions`` and
-            ``settings``; plus what the method reports.
+            ``settings``; plus what the method reports. ``fit_seconds`` includes the ``reused_seconds`` of a companion
+            fit and the ``resumed_seconds`` of parts resumed from :attr:`work_dir` (``own_fit_seconds``: this call's).
 
         Raises:
             ValueError: For empty demonstrations.
@@ -113,10 +114,12 @@ class Learner(abc.ABC):
             expert_queries=0,
         )
         info.update(extra)
-        if info.get("reused_seconds"):
-            # Work taken from a companion fit (see companion()) is part of what this fit cost.
+        carried = info.get("reused_seconds", 0.0) + info.get("resumed_seconds", 0.0)
+        if carried:
+            # Work taken from a companion fit (see companion()), or finished by an interrupted try of this fit and
+            # resumed from work_dir, is part of what this fit cost.
             info["own_fit_seconds"] = info["fit_seconds"]
-            info["fit_seconds"] += info["reused_seconds"]
+            info["fit_seconds"] += carried
         info["settings"] = self.settings
         self.info = _jsonable(info)
         return self.info

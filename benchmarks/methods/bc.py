@@ -4,6 +4,10 @@ action, L2 weight decay, training length in passes over the data, and the epoch 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
+import os
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, ClassVar
@@ -141,7 +145,10 @@ class BCFit:
         validation_mse: Held-out action MSE of the kept weights, of the ensemble's mean action with several members
             (None without a validation split).
         validation_curve: Held-out action MSE after each epoch (member 0).
-        members: Per member: ``seed``, ``selected_epoch``, ``validation_mse`` and ``validation_curve``.
+        members: Per member: ``seed``, ``selected_epoch``, ``validation_mse``, ``validation_curve`` and ``seconds``.
+        resumed: Members loaded from the fit's checkpoint folder instead of trained (see :func:`train_bc`).
+        resumed_seconds: The training time those members had cost when they were trained.
+        seconds: Training time of every member, the resumed ones' as they were measured when trained.
     """
 
     policy: BasePolicy
@@ -150,6 +157,9 @@ class BCFit:
     validation_mse: float | None = None
     validation_curve: list[float] = dataclasses.field(default_factory=list)
     members: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+    resumed: list[int] = dataclasses.field(default_factory=list)
+    resumed_seconds: float = 0.0
+    seconds: float = 0.0
 
 
 def train_bc(
@@ -160,6 +170,7 @@ def train_bc(
     settings: dict[str, Any],
     logger: imit_logger.HierarchicalLogger | None = None,
     progress_bar: bool = True,
+    checkpoint_dir: str | os.PathLike | None = None,
 ) -> BCFit:
     """Fits ``n_members`` fresh 4 x 320 ELU policies with ``imitation``'s ``bc.BC`` (observations normalized with
     demo statistics); with more than one, the policy is their :class:`EnsemblePolicy` (mean action).
@@ -183,41 +194,123 @@ def train_bc(
             both losses), ``ent_weight`` (``"nll"`` only), ``validation_fraction``, ``log_interval``.
         logger: imitation logger (quiet when None).
         progress_bar: Show BC's progress bar.
+        checkpoint_dir: When given, each finished member is saved there at once (``bc_member<m>_seed<s>.pt``), and
+            a member whose file is already there is loaded instead of trained, so an interrupted fit resumes without
+            losing the members it finished. A file of another fit (other data or settings) is refused.
 
     Returns:
         A :class:`BCFit`.
 
     Raises:
-        ValueError: For ``n_members < 1``.
+        ValueError: For ``n_members < 1``, or a member file in ``checkpoint_dir`` from another fit.
     """
     n_members = int(settings.get("n_members", 1))
     if n_members < 1:
         raise ValueError(f"n_members must be at least 1, got {n_members}")
     if isinstance(observation_space, gym.spaces.Dict):
         demos, env_space = goals.flatten_demonstrations(list(demos), goals.check_goal_space(observation_space), False)
-        fit = train_bc(demos, goals.flat_space(env_space), action_space, seed, settings, logger, progress_bar)
+        flat = goals.flat_space(env_space)
+        fit = train_bc(demos, flat, action_space, seed, settings, logger, progress_bar, checkpoint_dir)
         fit.policy = behind_space(fit.policy, env_space)
         return fit
     fraction = float(settings["validation_fraction"])
     train, val_obs, val_acts = split_heldout(demos, fraction) if fraction > 0 else (list(demos), None, None)
     transitions = rollout.flatten_trajectories(train)
     seeds = [seed + m * MEMBER_SEED_STRIDE for m in range(n_members)]
-    fits = [
-        _train_member(transitions, val_obs, val_acts, observation_space, action_space, s, settings, logger, progress_bar)
-        for s in seeds
-    ]
-    first = fits[0]
+    folder = None if checkpoint_dir is None else Path(checkpoint_dir)
+    fingerprint = _member_fingerprint(transitions, val_obs, val_acts, settings)
+    fits, resumed = [], []
+    for m, s in enumerate(seeds):
+        path = None if folder is None else folder / f"bc_member{m}_seed{s}.pt"
+        if path is not None and path.exists():
+            fits.append(_load_member(path, fingerprint, observation_space, action_space))
+            resumed.append(m)
+            continue
+        fit = _train_member(transitions, val_obs, val_acts, observation_space, action_space, s, settings, logger, progress_bar)
+        if path is not None:
+            _save_member(path, fit, fingerprint)
+        fits.append(fit)
     members = [
-        dict(seed=s, selected_epoch=f.selected_epoch, validation_mse=f.validation_mse, validation_curve=f.validation_curve)
+        dict(
+            seed=s,
+            selected_epoch=f.selected_epoch,
+            validation_mse=f.validation_mse,
+            validation_curve=f.validation_curve,
+            seconds=f.seconds,
+        )
         for s, f in zip(seeds, fits, strict=True)
     ]
+    resumed_seconds = sum(fits[m].seconds for m in resumed)
+    first = fits[0]
     if n_members == 1:
-        first.members = members
-        return first
+        return dataclasses.replace(first, members=members, resumed=resumed, resumed_seconds=resumed_seconds)
     policy = EnsemblePolicy([f.policy for f in fits])
     policy.set_training_mode(False)
     mse = action_mse(policy, val_obs, val_acts) if val_obs is not None else None
-    return BCFit(policy, sum(f.gradient_steps for f in fits), first.selected_epoch, mse, first.validation_curve, members)
+    return BCFit(
+        policy,
+        sum(f.gradient_steps for f in fits),
+        first.selected_epoch,
+        mse,
+        first.validation_curve,
+        members,
+        resumed,
+        resumed_seconds,
+        sum(f.seconds for f in fits),
+    )
+
+
+#: Settings that do not change what a member learns: a member file written under other values still resumes.
+_NOT_IN_MEMBER: frozenset[str] = frozenset({"n_members", "log_interval"})
+
+
+def _member_fingerprint(
+    transitions: types.Transitions, val_obs: np.ndarray | None, val_acts: np.ndarray | None, settings: dict[str, Any]
+) -> dict[str, Any]:
+    """What a member file must match to resume: the member's settings and a digest of its training and held-out data."""
+    digest = hashlib.sha256()
+    for array in (transitions.obs, transitions.acts, val_obs, val_acts):
+        if array is not None:
+            digest.update(np.ascontiguousarray(array, dtype=np.float32).tobytes())
+    kept = {k: v for k, v in settings.items() if k not in _NOT_IN_MEMBER}
+    return json.loads(json.dumps(dict(settings=kept, data_sha256=digest.hexdigest(), n_transitions=len(transitions))))
+
+
+def _save_member(path: Path, fit: BCFit, fingerprint: dict[str, Any]) -> None:
+    """Writes one trained member (weights, selection and cost) with the fingerprint of its fit, atomically."""
+    meta = dict(
+        fingerprint=fingerprint,
+        gradient_steps=fit.gradient_steps,
+        selected_epoch=fit.selected_epoch,
+        validation_mse=fit.validation_mse,
+        validation_curve=fit.validation_curve,
+        seconds=fit.seconds,
+    )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    state = {k: v.detach().clone().cpu() for k, v in fit.policy.state_dict().items()}
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    th.save(dict(state=state, meta=json.dumps(meta)), tmp)
+    os.replace(tmp, path)  # an interrupted write leaves no member file
+
+
+def _load_member(path: Path, fingerprint: dict[str, Any], observation_space: gym.Space, action_space: gym.Space) -> BCFit:
+    """A member written by :func:`_save_member`, refused when it belongs to another fit."""
+    stored = th.load(path, map_location="cpu", weights_only=True)
+    meta = json.loads(stored["meta"])
+    if meta["fingerprint"] != fingerprint:
+        raise ValueError(
+            f"{path} holds a BC member of another fit (other data or settings); remove it, or give the fit another "
+            "checkpoint folder."
+        )
+    policy = load_policy_state(make_policy(observation_space, action_space, "demo"), stored["state"])
+    return BCFit(
+        policy,
+        int(meta["gradient_steps"]),
+        meta["selected_epoch"],
+        meta["validation_mse"],
+        meta["validation_curve"],
+        seconds=float(meta["seconds"]),
+    )
 
 
 def _train_member(
@@ -232,6 +325,7 @@ def _train_member(
     progress_bar: bool,
 ) -> BCFit:
     """One policy of :func:`train_bc`: ``bc.BC`` on ``transitions``, the epoch kept by held-out action MSE."""
+    start = time.perf_counter()
     th.manual_seed(seed)
     policy = make_policy(observation_space, action_space, "demo")
     policy.features_extractor.set_statistics(transitions.obs)
@@ -272,14 +366,17 @@ def _train_member(
             select()
         policy.load_state_dict(best["state"])
     policy.set_training_mode(False)
-    return BCFit(policy, steps, best.get("epoch"), min(curve) if curve else None, curve)
+    return BCFit(
+        policy, steps, best.get("epoch"), min(curve) if curve else None, curve, seconds=time.perf_counter() - start
+    )
 
 
 class BCLearner(Learner):
     """Behavioural cloning with ``imitation``'s ``bc.BC``; evaluated deterministic (an ensemble's mean action).
 
     Settings: see :data:`BC_DEFAULTS` and :func:`train_bc` (loss, ensemble size, training length in passes over the
-    data, L2 weight decay, and the held-out split whose action error selects the epoch).
+    data, L2 weight decay, and the held-out split whose action error selects the epoch). Each finished member is kept
+    in :attr:`work_dir` when the harness sets it, and an interrupted fit resumes from those.
     """
 
     name = "bc"
@@ -287,7 +384,7 @@ class BCLearner(Learner):
 
     def _fit(self, demos, env_id, seed, *, logger, progress_bar) -> dict[str, Any]:
         obs_space, act_space, _ = env_spaces(env_id)
-        fit = train_bc(demos, obs_space, act_space, seed, self.settings, logger, progress_bar)
+        fit = train_bc(demos, obs_space, act_space, seed, self.settings, logger, progress_bar, self.work_dir)
         self._policy = fit.policy
         info = dict(
             gradient_steps=fit.gradient_steps,
@@ -297,6 +394,8 @@ class BCLearner(Learner):
         )
         if len(fit.members) > 1:
             info["members"] = fit.members
+        if fit.resumed:
+            info.update(resumed_members=fit.resumed, resumed_seconds=fit.resumed_seconds)
         return info
 
     def save(self, directory: str | Path) -> None:

@@ -19,12 +19,21 @@ update for a Gaussian noise model:
 
 So ``rounds + 1`` fits in all. Expert queries: one per state visited by the noisy supervisor (the clean action it
 computes there is both the mean it executes around and the label), plus one per held-out demonstration state.
+
+A fit can take hours (Walker2d with 50 demonstrations: about 2 h on one core), so with a checkpoint folder each finished
+round (its labelled rollouts, counts and the generator's state) and each finished member of the final fit are kept
+there, and an interrupted fit resumes from them, to the same result as an uninterrupted one.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
+import os
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -176,8 +185,9 @@ class DARTResult:
         env_steps: Environment steps of the noisy rollouts.
         expert_queries: Expert actions requested (rollouts and held-out labels).
         n_transitions: Transitions the final learner was fitted on.
-        rounds: Per round: the noise covariance, its per-dimension std, the learner's held-out action MSE, and the
-            rollouts' episodes, steps and returns.
+        rounds: Per round: the noise covariance, its per-dimension std, the learner's held-out action MSE, the
+            rollouts' episodes, steps and returns, and the round's seconds (its fit and rollouts).
+        resumed_rounds: Rounds loaded from the checkpoint folder instead of run (their fits were not repeated).
     """
 
     policy: BasePolicy
@@ -185,6 +195,79 @@ class DARTResult:
     expert_queries: int = 0
     n_transitions: int = 0
     rounds: list[dict[str, Any]] = field(default_factory=list)
+    resumed_rounds: list[int] = field(default_factory=list)
+
+
+def save_trajectories(path: str | os.PathLike, trajectories: Sequence[types.Trajectory]) -> None:
+    """Writes observations, actions and terminal flags of ``trajectories`` to one ``.npz`` file, dtypes kept.
+
+    ``imitation.data.serialize`` would do, but its round trip turns float32 observations into float64 and it refuses
+    ``DictObs``; this keeps each array as it is (a ``DictObs``'s arrays by key), so a resumed fit trains on the same
+    bytes. Infos and rewards are not kept (DART's labelled rollouts have none).
+    """
+    arrays: dict[str, np.ndarray] = {"n": np.asarray(len(trajectories))}
+    for i, traj in enumerate(trajectories):
+        if isinstance(traj.obs, types.DictObs):
+            arrays.update({f"t{i}_obs__{k}": np.asarray(traj.obs.get(k)) for k in traj.obs.keys()})
+        else:
+            arrays[f"t{i}_obs"] = np.asarray(traj.obs)
+        arrays[f"t{i}_acts"], arrays[f"t{i}_terminal"] = np.asarray(traj.acts), np.asarray(traj.terminal)
+    with open(path, "wb") as f:
+        np.savez(f, **arrays)
+
+
+def load_trajectories(path: str | os.PathLike) -> list[types.Trajectory]:
+    """The trajectories written by :func:`save_trajectories`."""
+    with np.load(path) as data:
+        out = []
+        for i in range(int(data["n"])):
+            dict_keys = [name.split("__", 1)[1] for name in data.files if name.startswith(f"t{i}_obs__")]
+            obs = types.DictObs({k: data[f"t{i}_obs__{k}"] for k in dict_keys}) if dict_keys else data[f"t{i}_obs"]
+            out.append(
+                types.Trajectory(obs=obs, acts=data[f"t{i}_acts"], infos=None, terminal=bool(data[f"t{i}_terminal"]))
+            )
+    return out
+
+
+def _demos_digest(demos: Sequence[types.Trajectory]) -> str:
+    """A digest of the demonstrations' observations and actions: a round checkpoint of other data is refused."""
+    digest = hashlib.sha256()
+    for traj in demos:
+        digest.update(np.ascontiguousarray(_rows(traj.obs), dtype=np.float32).tobytes())
+        digest.update(np.ascontiguousarray(traj.acts, dtype=np.float32).tobytes())
+    return digest.hexdigest()
+
+
+class _RoundStore:
+    """Finished DART rounds in a checkpoint folder: ``dart_round<k>.npz`` (the labelled rollouts) and
+    ``dart_round<k>.json`` (the round's record, counts, the generator's state after it, and the fit's fingerprint),
+    the JSON written last, so a round counts as finished only once both are complete."""
+
+    def __init__(self, folder: Path | None, fingerprint: dict[str, Any]) -> None:
+        self.folder, self.fingerprint = folder, json.loads(json.dumps(fingerprint))
+
+    def load(self, k: int) -> tuple[dict[str, Any], list[types.Trajectory]] | None:
+        if self.folder is None or not (self.folder / f"dart_round{k}.json").exists():
+            return None
+        state = json.loads((self.folder / f"dart_round{k}.json").read_text())
+        if state["fingerprint"] != self.fingerprint:
+            raise ValueError(
+                f"{self.folder / f'dart_round{k}.json'} holds a DART round of another fit (other demonstrations or "
+                "settings); remove it, or give the fit another checkpoint folder."
+            )
+        return state, load_trajectories(self.folder / f"dart_round{k}.npz")
+
+    def save(self, k: int, state: dict[str, Any], trajectories: Sequence[types.Trajectory]) -> None:
+        if self.folder is None:
+            return
+        self.folder.mkdir(parents=True, exist_ok=True)
+        for name, write in (
+            (f"dart_round{k}.npz", lambda f: save_trajectories(f, trajectories)),
+            (f"dart_round{k}.json", lambda f: Path(f).write_text(json.dumps(dict(state, fingerprint=self.fingerprint)))),
+        ):
+            tmp = self.folder / f".{name}.tmp-{os.getpid()}"
+            write(tmp)
+            os.replace(tmp, self.folder / name)
 
 
 def run_dart(
@@ -198,6 +281,8 @@ def run_dart(
     noise_scale: float = 1.0,
     heldout_fraction: float = 0.2,
     rng: np.random.Generator | None = None,
+    checkpoint_dir: str | os.PathLike | None = None,
+    checkpoint_key: dict[str, Any] | None = None,
 ) -> DARTResult:
     """Runs DART (see the module docstring for the loop).
 
@@ -211,9 +296,18 @@ def run_dart(
         noise_scale: Scale of the covariance estimate.
         heldout_fraction: Share of the demonstrations held out for the first estimate.
         rng: Random generator (noise, env seeds).
+        checkpoint_dir: When given, each finished round is kept there, and a round found there is loaded instead of
+            run (its fit is not repeated, the generator continues from its saved state). Rounds of other
+            demonstrations or settings are refused. The final fit is ``fit_policy``'s own (see
+            :class:`DARTLearner`, which keeps its members in the same folder).
+        checkpoint_key: What else the rounds depend on and a resumed round must match (JSON-able; the learner's
+            settings, env and seed).
 
     Returns:
         A :class:`DARTResult`.
+
+    Raises:
+        ValueError: For ``rounds < 0`` or ``episodes_per_round < 1``, or a round in ``checkpoint_dir`` of another fit.
     """
     rng = rng if rng is not None else np.random.default_rng()
     demos = list(demos)
@@ -221,36 +315,58 @@ def run_dart(
         raise ValueError(f"need rounds >= 0 and episodes_per_round >= 1, got {rounds} and {episodes_per_round}")
     if rounds == 0:
         return DARTResult(fit_policy(demos, 0), n_transitions=int(sum(len(t.acts) for t in demos)))
+    store = _RoundStore(
+        None if checkpoint_dir is None else Path(checkpoint_dir),
+        dict(
+            demos_sha256=_demos_digest(demos),
+            rounds=rounds,
+            episodes_per_round=episodes_per_round,
+            noise_scale=noise_scale,
+            heldout_fraction=heldout_fraction,
+            key=checkpoint_key,
+        ),
+    )
     data, held_obs, _ = split_heldout(demos, heldout_fraction)
     held_labels = expert_actions(expert, held_obs)
     result = DARTResult(policy=None, expert_queries=len(held_obs))  # type: ignore[arg-type]
     newest: list[types.Trajectory] = []
     for k in range(rounds):
-        policy = fit_policy(data, k)
-        learner = np.asarray(policy.predict(types.maybe_unwrap_dictobs(held_obs), deterministic=True)[0], dtype=np.float64)
-        cov = estimate_noise_covariance(learner, held_labels, noise_scale)
-        heldout_mse = float(np.mean((learner - held_labels) ** 2))
+        stored = store.load(k)
+        if stored is None:  # fit the learner on the data so far and estimate the noise on the newest batch
+            start = time.perf_counter()
+            policy = fit_policy(data, k)
+            learner = np.asarray(
+                policy.predict(types.maybe_unwrap_dictobs(held_obs), deterministic=True)[0], dtype=np.float64
+            )
+            cov = estimate_noise_covariance(learner, held_labels, noise_scale)
         data = list(demos) if k == 0 else data + newest  # the held-out batch joins the training data
-        venv = make_venv(int(rng.integers(2**31 - 1)))
-        try:
-            newest, queries, steps, returns = collect_noisy(expert, cov, venv, episodes_per_round, rng)
-        finally:
-            venv.close()
-        result.expert_queries += queries
-        result.env_steps += steps
-        held_obs = types.concatenate_maybe_dictobs([t.obs[:-1] for t in newest])
-        held_labels = np.concatenate([t.acts for t in newest])
-        result.rounds.append(
-            dict(
+        if stored is None:
+            venv = make_venv(int(rng.integers(2**31 - 1)))
+            try:
+                newest, queries, steps, returns = collect_noisy(expert, cov, venv, episodes_per_round, rng)
+            finally:
+                venv.close()
+            record = dict(
                 round=k,
                 covariance=cov.tolist(),
                 noise_std=np.sqrt(np.diag(cov)).tolist(),
-                heldout_action_mse=heldout_mse,
+                heldout_action_mse=float(np.mean((learner - held_labels) ** 2)),
                 episodes=len(newest),
                 steps=steps,
                 noisy_returns=returns,
+                seconds=time.perf_counter() - start,
             )
-        )
+            state = dict(record=record, expert_queries=queries, rng_state=rng.bit_generator.state)
+            store.save(k, state, newest)
+        else:
+            state, newest = stored
+            rng.bit_generator.state = state["rng_state"]
+            result.resumed_rounds.append(k)
+        result.expert_queries += state["expert_queries"]
+        result.env_steps += state["record"]["steps"]
+        result.rounds.append(state["record"])
+        held_obs = types.concatenate_maybe_dictobs([t.obs[:-1] for t in newest])
+        held_labels = np.concatenate([t.acts for t in newest])
     data = data + newest
     result.policy = fit_policy(data, rounds)
     result.n_transitions = int(sum(len(t.acts) for t in data))
@@ -262,7 +378,9 @@ class DARTLearner(BCLearner):
 
     See :func:`benchmarks.methods.dart.run_dart` for the loop. Settings are BC's (each round's fit) plus the ones
     below. The fits of the rounds only serve to estimate the noise, so they train one policy; the final fit trains
-    BC's ``n_members``.
+    BC's ``n_members``. With :attr:`work_dir` set (the harness sets it) each finished round and each finished member of
+    the final fit is kept there, and an interrupted fit resumes from them (``resumed_rounds``, ``resumed_members``
+    and ``resumed_seconds`` in its info).
 
     * ``rounds``: noise-injection rounds (each: fit BC, re-estimate the noise covariance on held-out expert data, roll
       out the noisy expert); ``rounds + 1`` BC fits in all;
@@ -283,13 +401,32 @@ class DARTLearner(BCLearner):
         obs_space, act_space, _ = env_spaces(env_id)
         expert = experts.load(env_id)
         s = self.settings
-        steps: list[int] = []  # gradient steps of each BC fit
+        rounds = int(s["rounds"])
+        # Gradient steps of each round's BC fit, kept beside the rounds so that a resumed fit still counts them.
+        steps_file = None if self.work_dir is None else Path(self.work_dir) / "dart_gradient_steps.json"
+        steps: dict[str, int] = json.loads(steps_file.read_text()) if steps_file and steps_file.exists() else {}
+        final: dict[str, Any] = {}
 
         def fit_policy(trajs: Sequence[types.Trajectory], round_index: int) -> BasePolicy:
-            settings = s if round_index == int(s["rounds"]) else dict(s, n_members=1)
+            last = round_index == rounds
+            settings = s if last else dict(s, n_members=1)
             with logger.accumulate_means(f"dart_round_{round_index}"):
-                fit = train_bc(trajs, obs_space, act_space, seed + 7919 * round_index, settings, logger, progress_bar)
-            steps.append(fit.gradient_steps)
+                fit = train_bc(
+                    trajs,
+                    obs_space,
+                    act_space,
+                    seed + 7919 * round_index,
+                    settings,
+                    logger,
+                    progress_bar,
+                    checkpoint_dir=self.work_dir if last else None,  # the rounds are kept whole by run_dart
+                )
+            steps[str(round_index)] = fit.gradient_steps
+            if steps_file is not None:
+                steps_file.parent.mkdir(parents=True, exist_ok=True)
+                steps_file.write_text(json.dumps(steps))
+            if last:
+                final.update(resumed_members=fit.resumed, resumed_seconds=fit.resumed_seconds)
             return fit.policy
 
         def make_venv(venv_seed: int) -> VecEnv:
@@ -302,17 +439,27 @@ class DARTLearner(BCLearner):
             expert,
             fit_policy,
             make_venv,
-            rounds=int(s["rounds"]),
+            rounds=rounds,
             episodes_per_round=int(s["episodes_per_round"] or len(demos)),
             noise_scale=float(s["noise_scale"]),
             heldout_fraction=float(s["heldout_fraction"]),
             rng=np.random.default_rng(seed),
+            checkpoint_dir=self.work_dir,
+            checkpoint_key=dict(s, env_id=env_id, seed=int(seed)),
         )
         self._policy = result.policy
-        return dict(
+        info = dict(
             env_steps=result.env_steps,
             expert_queries=result.expert_queries,
-            gradient_steps=int(sum(steps)),
+            gradient_steps=int(sum(steps.values())),
             dart_rounds=result.rounds,
             final_transitions=result.n_transitions,
         )
+        resumed_seconds = sum(result.rounds[k]["seconds"] for k in result.resumed_rounds) + final.get("resumed_seconds", 0)
+        if result.resumed_rounds or final.get("resumed_members"):
+            info.update(
+                resumed_rounds=result.resumed_rounds,
+                resumed_members=final.get("resumed_members", []),
+                resumed_seconds=resumed_seconds,
+            )
+        return info

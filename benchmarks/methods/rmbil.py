@@ -122,12 +122,16 @@ class RMBILLearner(Learner):
         return RMBILEnsemble(demos, n_members=self._n_members, seeds=self._member_seeds(seed), **kwargs)
 
     def _fit_info(self) -> dict[str, Any]:
-        """Sample period, configuration and phases (with ``member`` and ``member_seeds`` for an ensemble)."""
+        """Sample period, configuration and phases (with ``member`` and ``member_seeds`` for an ensemble; a member
+        resumed from :attr:`work_dir` lists the phases it ran when it was trained, and their ``resumed_seconds``)."""
         info: dict[str, Any] = dict(sample_period=self.model.sample_period, rmbil_config=self.model.config.to_dict())
         if isinstance(self.model, RMBILEnsemble):
             info["member_seeds"] = self.model.seeds
-            info["resumed_members"] = self.model.resumed  # loaded from work_dir: their phases are not listed
+            info["resumed_members"] = self.model.resumed  # loaded from work_dir
             info["phases"] = [dict(dataclasses.asdict(r), member=m) for m, h in enumerate(self.model.history) for r in h]
+            if self.model.resumed:
+                resumed = [p["seconds"] for p in info["phases"] if p["member"] in self.model.resumed]
+                info["resumed_seconds"] = float(sum(resumed))
         else:
             info["phases"] = [dataclasses.asdict(r) for r in self.model.history]
         return info

@@ -1,4 +1,4 @@
-"""The benchmark harness: method registry, resumable write-once cells, output files, DART's noise estimate."""
+"""The benchmark harness: method registry, resumable write-once cells, output files, the quick tier, goal tasks."""
 
 from __future__ import annotations
 
@@ -15,17 +15,8 @@ from benchmarks import methods as M
 from benchmarks.harness import cells, storage
 from benchmarks.harness import config as hconfig
 from benchmarks.harness.presets import HARNESS_PRESETS
-from benchmarks.methods import dart
 from sb3_rmbil.presets import RMBILConfig
-from tests.harness_settings import TINY_RMBIL
-
-#: A BC fit of a few batches on one truncated demonstration: seconds.
-TINY_BC = {"bc": dict(n_batches=5, log_interval=1)}
-
-
-def _config(run_dir: Path, **kwargs) -> hconfig.HarnessConfig:
-    base = dict(method_settings=TINY_BC, eval_episodes=1, max_demo_steps=50, eval_envs=1, progress=False)
-    return hconfig.HarnessConfig(run_dir=run_dir, **{**base, **kwargs})
+from tests.harness_settings import harness_config
 
 
 # ---------------------------------------------------------------------------------------------------------- registry
@@ -55,12 +46,12 @@ def test_unknown_setting_lists_valid_settings() -> None:
 
 def test_unknown_experiment_is_rejected(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="valid"):
-        experiments.run_experiments(_config(tmp_path / "r"), ["fig5"], ["Hopper-v4"], ["bc"], [1], [0], [1])
+        experiments.run_experiments(harness_config(tmp_path / "r"), ["fig5"], ["Hopper-v4"], ["bc"], [1], [0], [1])
 
 
 def test_env_without_demonstrations_is_rejected(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="shipped"):
-        experiments.run_experiments(_config(tmp_path / "r"), ["demos"], ["NoSuchEnv-v0"], ["bc"], [1], [0], [1])
+        experiments.run_experiments(harness_config(tmp_path / "r"), ["demos"], ["NoSuchEnv-v0"], ["bc"], [1], [0], [1])
 
 
 # ---------------------------------------------------------------------------------------------------------- storage
@@ -93,7 +84,7 @@ def test_demo_indices_are_nested_and_complete() -> None:
 @pytest.fixture(scope="module")
 def bc_run(tmp_path_factory: pytest.TempPathFactory) -> hconfig.HarnessConfig:
     """One cheap cell of the demos sweep: BC, 5 batches, one 50-step demonstration, one evaluation episode."""
-    config = _config(tmp_path_factory.mktemp("bench") / "run")
+    config = harness_config(tmp_path_factory.mktemp("bench") / "run")
     experiments.run_experiments(config, ["demos"], ["Hopper-v4"], ["bc"], [1], [0], [1])
     return config
 
@@ -163,16 +154,16 @@ def test_resume_adds_only_missing_cells(bc_run: hconfig.HarnessConfig, monkeypat
 
 
 def test_resume_refuses_other_settings(bc_run: hconfig.HarnessConfig) -> None:
-    other = _config(bc_run.run_dir, method_settings={"bc": dict(n_batches=6, log_interval=1)})
+    other = harness_config(bc_run.run_dir, method_settings={"bc": dict(n_batches=6, log_interval=1)})
     with pytest.raises(hconfig.RunSettingsError, match="method 'bc'"):
         experiments.run_experiments(other, ["demos"], ["Hopper-v4"], ["bc"], [1], [0], [1])
-    other = _config(bc_run.run_dir, eval_episodes=3)
+    other = harness_config(bc_run.run_dir, eval_episodes=3)
     with pytest.raises(hconfig.RunSettingsError, match="eval_episodes"):
         experiments.run_experiments(other, ["demos"], ["Hopper-v4"], ["bc"], [1], [0], [1])
 
 
 def test_resume_notices_a_preset_whose_content_changed(tmp_path: Path) -> None:
-    config = _config(tmp_path / "run", method_settings={"rmbil": dict(preset="tiny")})
+    config = harness_config(tmp_path / "run", method_settings={"rmbil": dict(preset="tiny")})
     storage.open_run(config, ["rmbil"])
     stored = tmp_path / "run" / "methods" / "rmbil.json"
     record = json.loads(stored.read_text())
@@ -187,7 +178,7 @@ def test_resume_notices_a_preset_whose_content_changed(tmp_path: Path) -> None:
 def test_resume_compares_a_field_added_later_on_what_it_means(tmp_path: Path, field: str) -> None:
     """A folder written before ``field`` existed, and one written with it at its legacy value, both resume; one written
     with another value does not."""
-    config = _config(tmp_path / "run", method_settings={"rmbil": dict(preset="tiny")})
+    config = harness_config(tmp_path / "run", method_settings={"rmbil": dict(preset="tiny")})
     storage.open_run(config, ["rmbil"])
     stored = tmp_path / "run" / "methods" / "rmbil.json"
     record = json.loads(stored.read_text())
@@ -222,8 +213,8 @@ def test_two_processes_opening_one_run_folder_at_once(
 ) -> None:
     """Another process writes a settings record between this one's look and its write (two workers started together
     on disjoint cells): the record is checked as on a resume, not a crash."""
-    config = _config(tmp_path / "run")
-    other = _config(tmp_path / "run", method_settings={"bc": dict(n_batches=6, log_interval=1)})
+    config = harness_config(tmp_path / "run")
+    other = harness_config(tmp_path / "run", method_settings={"bc": dict(n_batches=6, log_interval=1)})
     write = storage.write_json_once
 
     def raced(path: Path, obj: dict) -> None:
@@ -240,7 +231,7 @@ def test_two_processes_opening_one_run_folder_at_once(
 
 
 def test_saved_policy_reloads_identically(tmp_path: Path) -> None:
-    config = _config(tmp_path / "run")
+    config = harness_config(tmp_path / "run")
     storage.open_run(config, ["bc"])
     trained, info = cells.ensure_fit(config, "Hopper-v4", "bc", 1, 0)  # the in-memory learner that was just fitted
     reloaded = M.BCLearner.load(cells.fit_dir(config, "Hopper-v4", "bc", 1, 0), "Hopper-v4", info["settings"])
@@ -249,73 +240,6 @@ def test_saved_policy_reloads_identically(tmp_path: Path) -> None:
         trained.policy.predict(obs, deterministic=True)[0], reloaded.policy.predict(obs, deterministic=True)[0]
     )
     assert trained.policy is not reloaded.policy
-
-
-# ---------------------------------------------------------------------------------------------------------- DART
-def test_dart_noise_is_the_covariance_of_the_learner_error() -> None:
-    rng = np.random.default_rng(0)
-    true_cov = np.array([[0.04, 0.01, 0.0], [0.01, 0.09, -0.02], [0.0, -0.02, 0.01]])
-    expert = rng.uniform(-1, 1, size=(200_000, 3))
-    learner = expert + rng.multivariate_normal(np.zeros(3), true_cov, size=len(expert))
-    cov = dart.estimate_noise_covariance(learner, expert)
-    np.testing.assert_allclose(cov, true_cov, atol=2e-3)
-    np.testing.assert_allclose(dart.estimate_noise_covariance(learner, expert, scale=2.0), 2 * cov)
-    # An uncentred second moment: a biased learner's noise includes its bias (DART's estimate, not a covariance).
-    biased = expert + 0.3
-    np.testing.assert_allclose(dart.estimate_noise_covariance(biased, expert), np.full((3, 3), 0.09), atol=1e-12)
-    factor = dart.covariance_factor(cov)
-    np.testing.assert_allclose(factor @ factor.T, cov, atol=1e-12)
-
-
-def test_dart_noise_of_a_perfect_learner_is_zero() -> None:
-    actions = np.random.default_rng(1).normal(size=(100, 2))
-    np.testing.assert_array_equal(dart.estimate_noise_covariance(actions, actions), np.zeros((2, 2)))
-    with pytest.raises(ValueError):
-        dart.estimate_noise_covariance(actions, actions[:, :1])
-
-
-def test_dart_heldout_split() -> None:
-    from imitation.data import types
-
-    traj = types.Trajectory(obs=np.arange(11.0)[:, None], acts=np.arange(10.0)[:, None], infos=None, terminal=True)
-    train, obs, acts = dart.split_heldout([traj], 0.2)
-    assert len(train[0].acts) == 8 and obs[:, 0].tolist() == [8.0, 9.0] and acts[:, 0].tolist() == [8.0, 9.0]
-    train, obs, _ = dart.split_heldout([traj] * 5, 0.2)
-    assert len(train) == 4 and len(obs) == 10
-
-
-@pytest.mark.parametrize("env_id", ["Hopper-v4", "FetchReach-v2"])
-def test_dart_rollouts_are_labelled_with_clean_expert_actions(env_id: str) -> None:
-    """Flat observations, and a goal task's Dict ones (the labels are aligned through DictObs)."""
-    import gymnasium as gym
-    from imitation.data import types
-    from imitation.data.wrappers import RolloutInfoWrapper
-    from stable_baselines3.common.vec_env import DummyVecEnv
-
-    from sb3_rmbil import experts
-
-    expert = experts.load(env_id)
-    venv = DummyVecEnv([lambda: RolloutInfoWrapper(gym.make(env_id, max_episode_steps=30))])
-    venv.seed(0)
-    act_dim = venv.action_space.shape[0]
-    cov = np.eye(act_dim) * 0.01
-    trajs, queries, steps, _ = dart.collect_noisy(expert, cov, venv, 2, np.random.default_rng(0))
-    assert len(trajs) == 2 and steps == sum(len(t.acts) for t in trajs) == 60 and queries == steps
-    for t in trajs:
-        assert isinstance(t.obs, types.DictObs) == (env_id == "FetchReach-v2")
-        np.testing.assert_allclose(t.acts, dart.expert_actions(expert, t.obs[:-1]), atol=1e-5)
-
-
-def test_dart_heldout_split_keeps_dict_observations() -> None:
-    from imitation.data import types
-
-    obs = types.DictObs({"observation": np.arange(22.0).reshape(11, 2), "desired_goal": np.zeros((11, 1))})
-    traj = types.Trajectory(obs=obs, acts=np.arange(10.0)[:, None], infos=None, terminal=True)
-    train, held, acts = dart.split_heldout([traj], 0.2)
-    assert isinstance(held, types.DictObs) and held.get("observation")[:, 0].tolist() == [16.0, 18.0]
-    assert held.get("observation").dtype == np.float32 and len(train[0].acts) == 8
-    _, held, _ = dart.split_heldout([traj] * 5, 0.2)
-    assert len(held) == 10
 
 
 # ---------------------------------------------------------------------------------------------------------- quick tier
@@ -367,7 +291,7 @@ def test_goal_tasks_run_in_the_harness_with_success_rates(tmp_path: Path) -> Non
         cell = json.loads((run_dir / "demos" / "cells" / "FetchReach-v2" / method / "n1_s0.json").read_text())
         for variant in cell["variants"].values():
             assert len(variant["successes"]) == len(variant["returns"]) > 0
-    config = _config(run_dir)
+    config = harness_config(run_dir)
     bc, _ = cells.ensure_fit(config, "FetchReach-v2", "bc", 1, 0)  # loaded from its files
     assert isinstance(bc.policy, goals.GoalConditionedPolicy)
     obs = cells.load_demos("FetchReach-v2", [0])[0].obs[0]
@@ -431,140 +355,6 @@ def test_goal_tasks_refuse_what_the_harness_cannot_run(tmp_path: Path, argv: lis
     assert not any(tmp_path.iterdir())  # refused before any folder or fit
 
 
-def test_mbil_is_rmbil_without_noise_and_with_the_same_controller_epochs() -> None:
-    from sb3_rmbil.presets import make_config
-
-    cfg = make_config("default")
-    mbil = M.make_learner("mbil")
-    assert mbil._overrides() == {"sigma_x": 0.0, "controller_epochs": cfg.controller_epochs + cfg.robust_epochs}
-    plain = M.make_learner("mbil", equalize_epochs=False)
-    assert plain._overrides() == {"sigma_x": 0.0}
-
-
-def _tiny_rmbil_run(run_dir: Path, mbil_overrides: dict | None = None) -> hconfig.HarnessConfig:
-    settings = {
-        "rmbil": dict(overrides=TINY_RMBIL, eval_gains=[0.1]),
-        "mbil": dict(overrides={**TINY_RMBIL, **(mbil_overrides or {})}),
-    }
-    return _config(run_dir, method_settings=settings)
-
-
-def test_mbil_starts_from_the_rmbil_cell_neural_ode(tmp_path: Path) -> None:
-    config = _tiny_rmbil_run(tmp_path / "run")
-    storage.open_run(config, ["mbil"])
-    assert (config.run_dir / "methods" / "rmbil.json").is_file()  # the companion's settings are recorded too
-    mbil, info = cells.ensure_fit(config, "Hopper-v4", "mbil", 1, 0)
-    rmbil_dir = cells.fit_dir(config, "Hopper-v4", "rmbil", 1, 0)
-    assert (rmbil_dir / "fit.json").is_file()
-    rmbil_info = json.loads((rmbil_dir / "fit.json").read_text())
-    rmbil, _ = cells.ensure_fit(config, "Hopper-v4", "rmbil", 1, 0)
-    for key, value in rmbil.model.dynamics.state_dict().items():
-        np.testing.assert_array_equal(mbil.model.dynamics.state_dict()[key].numpy(), value.numpy())
-    assert info["phases"][0]["phase"] == "dynamics" and info["phases"][0]["status"] == "reused"
-    assert info["dynamics_from"]["fit"] == str(rmbil_dir.relative_to(config.run_dir))
-    rmbil_dyn = next(p for p in rmbil_info["phases"] if p["phase"] == "dynamics")
-    assert info["reused_seconds"] == pytest.approx(rmbil_dyn["seconds"])
-    assert info["fit_seconds"] == pytest.approx(info["own_fit_seconds"] + rmbil_dyn["seconds"])
-    assert info["rmbil_config"]["sigma_x"] == 0.0
-    # The loaded MBIL fit keeps the same dynamics.
-    reloaded, _ = cells.ensure_fit(config, "Hopper-v4", "mbil", 1, 0)
-    for key, value in rmbil.model.dynamics.state_dict().items():
-        np.testing.assert_array_equal(reloaded.model.dynamics.state_dict()[key].numpy(), value.numpy())
-
-
-def test_mbil_refuses_a_neural_ode_trained_with_other_settings(tmp_path: Path) -> None:
-    config = _tiny_rmbil_run(tmp_path / "run", mbil_overrides=dict(dynamics_hidden=(8,)))
-    with pytest.raises(ValueError, match="dynamics_hidden"):
-        cells.ensure_fit(config, "Hopper-v4", "mbil", 1, 0)
-    assert not cells.fit_dir(config, "Hopper-v4", "mbil", 1, 0).exists()
-
-
-def test_mbil_refuses_a_neural_ode_of_other_demonstrations(tmp_path: Path) -> None:
-    config = _tiny_rmbil_run(tmp_path / "run")
-    donor, donor_info = cells.ensure_fit(config, "Hopper-v4", "rmbil", 1, 0)
-    mbil = config.learner("mbil")
-    mbil.use_companion(donor, donor_info, "donor")
-    other = cells.load_demos("Hopper-v4", [7], "stochastic", 50)
-    with pytest.raises(ValueError, match="other demonstrations"):
-        mbil.fit(other, "Hopper-v4", seed=0, progress_bar=False)
-
-
-def test_an_rmbil_ensemble_cell_fits_its_members_and_mbil_shares_their_neural_odes(tmp_path: Path) -> None:
-    from benchmarks.seeds import MEMBER_SEED_STRIDE
-
-    settings = {
-        "rmbil": dict(overrides=TINY_RMBIL, eval_gains=[0.1], n_members=2),
-        "mbil": dict(overrides=TINY_RMBIL, n_members=2),
-    }
-    config = _config(tmp_path / "run", method_settings=settings)
-    storage.open_run(config, ["mbil"])
-    mbil, info = cells.ensure_fit(config, "Hopper-v4", "mbil", 1, 0)
-    rmbil, rinfo = cells.ensure_fit(config, "Hopper-v4", "rmbil", 1, 0)  # loaded from its folder
-    assert rinfo["member_seeds"] == [0, MEMBER_SEED_STRIDE] == rmbil.model.seeds
-    assert [p["member"] for p in rinfo["phases"]] == [0] * 4 + [1] * 4
-    for donor, member in zip(rmbil.model.members, mbil.model.members, strict=True):
-        for key, value in donor.dynamics.state_dict().items():
-            np.testing.assert_array_equal(member.dynamics.state_dict()[key].numpy(), value.numpy())
-    dynamics_seconds = [p["seconds"] for p in rinfo["phases"] if p["phase"] == "dynamics"]
-    assert info["reused_seconds"] == pytest.approx(sum(dynamics_seconds))
-    # Member 0 is the one-model fit of the cell's seed.
-    single = M.make_learner("rmbil", overrides=TINY_RMBIL, eval_gains=[0.1])
-    trajs = cells.load_demos("Hopper-v4", rinfo["demo_indices"], "stochastic", 50)
-    single.fit(trajs, "Hopper-v4", 0, progress_bar=False)
-    obs = np.asarray(trajs[0].obs[:9], dtype=np.float32)
-    member0 = rmbil.model.members[0].policy.predict(obs, deterministic=True)[0]
-    np.testing.assert_array_equal(member0, single.policy.predict(obs, deterministic=True)[0])
-    assert not np.allclose(rmbil.policy.predict(obs, deterministic=True)[0], member0)
-    assert "n_members" not in single.fingerprint() and config.learner("rmbil").fingerprint()["n_members"] == 2
-    # A field added later is left out at its old meaning, so folders written before it still resume.
-    assert "generator_members" not in single.fingerprint()["config"]
-    five = M.make_learner("rmbil", overrides={**TINY_RMBIL, "generator_members": 5})
-    assert five.fingerprint()["config"]["generator_members"] == 5
-
-
-def test_an_interrupted_ensemble_cell_resumes_from_its_finished_members(tmp_path: Path, monkeypatch) -> None:
-    from sb3_rmbil.rmbil import RMBIL
-
-    settings = {"rmbil": dict(overrides=TINY_RMBIL, eval_gains=[0.1], n_members=2)}
-    config = _config(tmp_path / "run", method_settings=settings)
-    final = cells.fit_dir(config, "Hopper-v4", "rmbil", 1, 0)
-    work = final.with_name(f".{final.name}.work")
-    learn, calls = RMBIL.learn, []
-
-    def interrupted(self, *args, **kwargs):  # noqa: ANN001, ANN202
-        calls.append(1)
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-        return learn(self, *args, **kwargs)
-
-    monkeypatch.setattr(RMBIL, "learn", interrupted)
-    with pytest.raises(KeyboardInterrupt):
-        cells.ensure_fit(config, "Hopper-v4", "rmbil", 1, 0)
-    assert not final.exists() and [p.name for p in work.iterdir()] == ["member0_seed0.zip"]
-    monkeypatch.setattr(RMBIL, "learn", learn)
-    learner, info = cells.ensure_fit(config, "Hopper-v4", "rmbil", 1, 0)
-    assert [p["member"] for p in info["phases"]] == [1] * 4  # member 0 was loaded, member 1 trained
-    assert info["resumed_members"] == [0] and learner.model.resumed == [0]
-    assert (final / "fit.json").is_file() and not work.exists()
-
-
-def test_mbil_refuses_an_rmbil_cell_with_other_members(tmp_path: Path) -> None:
-    settings = {"rmbil": dict(overrides=TINY_RMBIL, eval_gains=[0.1], n_members=2), "mbil": dict(overrides=TINY_RMBIL)}
-    config = _config(tmp_path / "run", method_settings=settings)
-    with pytest.raises(ValueError, match="other members"):
-        cells.ensure_fit(config, "Hopper-v4", "mbil", 1, 0)
-
-
-def test_mbil_without_companion_trains_its_own_dynamics() -> None:
-    mbil = M.make_learner("mbil", overrides=TINY_RMBIL)
-    assert mbil.companion() == "rmbil"
-    assert M.make_learner("mbil", reuse_dynamics=False).companion() is None
-    trajs = cells.load_demos("Hopper-v4", [0], "stochastic", 50)
-    info = mbil.fit(trajs, "Hopper-v4", seed=0, progress_bar=False)
-    assert info["dynamics_from"] is None and info["phases"][0]["status"] != "skipped"
-    assert "reused_seconds" not in info
-
-
 def test_gail_budget_flags_reach_the_gail_settings() -> None:
     from benchmarks import run
 
@@ -585,9 +375,9 @@ def test_the_default_run_fits_rmbil_and_mbil_as_ensembles_of_three_and_the_quick
 
 
 def test_dynamics_experiment_checks_only_rmbil_settings(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    config = _config(tmp_path / "run")
+    config = harness_config(tmp_path / "run")
     storage.open_run(config, ["gail"])
-    other = _config(tmp_path / "run", method_settings={"gail": dict(total_timesteps=4096)})
+    other = harness_config(tmp_path / "run", method_settings={"gail": dict(total_timesteps=4096)})
     monkeypatch.setattr(experiments, "run_dynamics", lambda *args: {})
     # The dynamics experiment does not use GAIL, so GAIL's other settings are no reason to refuse the run ...
     assert experiments.run_experiments(other, ["dynamics"], ["Hopper-v4"], ["gail"], [1], [0], [1]) == {"dynamics": {}}

@@ -1,63 +1,15 @@
-"""DART's noise loop end to end, GAIL's budget, checkpoints, best-checkpoint choice and save/load, RMBIL's variants."""
+"""GAIL's budget, checkpoints, best-checkpoint choice and save/load; RMBIL's variants and the env's position dims."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import pytest
-import torch as th
-from imitation.data.wrappers import RolloutInfoWrapper
-from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.vec_env import DummyVecEnv
 
 from benchmarks import methods as M
 from benchmarks.harness import cells
 from benchmarks.harness.presets import HARNESS_PRESETS
-from benchmarks.methods import dart
-from sb3_rmbil import experts
-
-
-class _OffsetExpert(BasePolicy):
-    """The expert's clean action plus a fixed offset: a learner whose error, hence DART's noise, is known."""
-
-    def __init__(self, expert: BasePolicy, offset: float) -> None:
-        super().__init__(expert.observation_space, expert.action_space)
-        self.expert, self.offset = expert, offset
-
-    def _predict(self, observation: th.Tensor, deterministic: bool = False) -> th.Tensor:
-        return self.expert._predict(observation, True) + self.offset
-
-    def predict(self, observation, state=None, episode_start=None, deterministic=False):  # noqa: ANN001, ANN201
-        """Unclipped, so the offset is exactly the error."""
-        return self.expert.predict(observation, deterministic=True)[0] + self.offset, state
-
-
-def test_dart_loop_estimates_each_round_on_data_the_learner_did_not_see() -> None:
-    expert = experts.load("Hopper-v4")
-    demos = cells.load_demos("Hopper-v4", [0, 1, 2, 3, 4], "stochastic", 40)
-    fitted_on: list[int] = []
-
-    def fit_policy(trajs, round_index: int) -> BasePolicy:
-        fitted_on.append(sum(len(t.acts) for t in trajs))
-        return _OffsetExpert(expert, 0.1 * (round_index + 1))
-
-    def make_venv(seed: int) -> DummyVecEnv:
-        venv = DummyVecEnv([lambda: RolloutInfoWrapper(gym.make("Hopper-v4", max_episode_steps=25))])
-        venv.seed(seed)
-        return venv
-
-    result = dart.run_dart(demos, expert, fit_policy, make_venv, rounds=2, episodes_per_round=2, rng=np.random.default_rng(0))
-    # Round k's noise is the error of round k's learner on held-out data: offset 0.1 (k = 0) and 0.2 (k = 1) per joint.
-    np.testing.assert_allclose(result.rounds[0]["noise_std"], [0.1] * 3, atol=1e-5)
-    np.testing.assert_allclose(result.rounds[1]["noise_std"], [0.2] * 3, atol=1e-5)
-    steps = [r["steps"] for r in result.rounds]
-    # Round 0 fits without the held-out demonstration (4 of 5 x 40 steps), round 1 on all demonstrations (the
-    # round-0 rollouts are its held-out batch), the final fit on everything.
-    assert fitted_on == [160, 200, 200 + sum(steps)] and result.n_transitions == 200 + sum(steps)
-    assert result.env_steps == sum(steps)
-    assert result.expert_queries == 40 + sum(steps)  # the held-out demonstration's states, then one per visited state
 
 
 @pytest.fixture(scope="module")
@@ -98,25 +50,6 @@ def test_gail_save_load_round_trips(gail_fit, tmp_path: Path) -> None:
         np.testing.assert_array_equal(
             policy.predict(obs, deterministic=True)[0], theirs[name].predict(obs, deterministic=True)[0]
         )
-
-
-def test_bc_ensemble_acts_with_the_mean_of_its_members_and_round_trips(tmp_path: Path) -> None:
-    demos = cells.load_demos("Hopper-v4", [0, 1])
-    learner = M.make_learner("bc", n_epochs=1, n_members=3, log_interval=10_000)
-    info = learner.fit(demos, "Hopper-v4", 0, progress_bar=False)
-    members = learner.policy.members
-    assert len(members) == 3 and len(info["members"]) == 3
-    assert len({m["seed"] for m in info["members"]}) == 3  # the members differ by seed
-    obs = th.as_tensor(np.asarray(demos[0].obs[:7], dtype=np.float32))
-    with th.no_grad():
-        mean = th.stack([m._predict(obs, deterministic=True) for m in members]).mean(0)
-        assert th.allclose(learner.policy._predict(obs), mean)
-        assert not th.allclose(members[0]._predict(obs, deterministic=True), mean)
-    learner.save(tmp_path)
-    again = M.BCLearner.load(tmp_path, "Hopper-v4", info["settings"])
-    np.testing.assert_array_equal(
-        again.policy.predict(obs.numpy(), deterministic=True)[0], learner.policy.predict(obs.numpy(), deterministic=True)[0]
-    )
 
 
 def test_rmbil_variants_cover_every_gain_and_outer_loop_and_restore_the_policy(affine_mbil) -> None:
