@@ -33,7 +33,7 @@ from sb3_rmbil.policies import FiniteObservationPolicy, RMBILPolicy
 from sb3_rmbil.presets import CONFIG_FIELDS, RMBILConfig, make_config, resolve_sample_period
 from sb3_rmbil.rmbil import RMBIL
 from sb3_rmbil.save_util import load_archive, save_archive
-from sb3_rmbil.training import PhaseResult
+from sb3_rmbil.training import PhaseResult, quiet_logger
 
 _FORMAT = "sb3_rmbil.RMBILEnsemble"
 
@@ -181,7 +181,7 @@ class RMBILEnsemble:
             hyperparameters = {k: v for k, v in rmbil_kwargs.items() if k in CONFIG_FIELDS}
             config = make_config(rmbil_kwargs.get("preset", "default"), **hyperparameters)
             rmbil_kwargs["sample_period"] = resolve_sample_period(None, config.time_unit)
-        self.logger = custom_logger or imit_logger.configure(format_strs=[])
+        self.logger = custom_logger or quiet_logger()
         self._demonstrations = None if demonstrations is None else list(demonstrations)
         self.members: list[RMBIL] = []
         # The global torch state right after each member is built, restored before it trains: the CVAE draws its

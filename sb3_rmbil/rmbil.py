@@ -48,7 +48,7 @@ from sb3_rmbil.normalization import Normalizer
 from sb3_rmbil.policies import RMBILPolicy
 from sb3_rmbil.presets import RMBILConfig, make_config, resolve_sample_period
 from sb3_rmbil.reuse import ReuseMixin
-from sb3_rmbil.training import Phase, PhaseResult, PhaseRunner, frozen, heldout_loss
+from sb3_rmbil.training import Phase, PhaseResult, PhaseRunner, frozen, heldout_loss, quiet_logger
 
 
 class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.Transitions]):
@@ -129,13 +129,13 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
         self.action_excitation: float | None = None  # of the demonstrations set (dataset.action_excitation)
         if observation_space is not None and action_space is not None:
             self._build(observation_space, action_space)
-        super().__init__(demonstrations=demonstrations, custom_logger=custom_logger or imit_logger.configure(format_strs=[]))
+        super().__init__(demonstrations=demonstrations, custom_logger=custom_logger or quiet_logger())
         self._runner = PhaseRunner(self._torch_gen)
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        # imitation's __setstate__ attaches a fresh stdout logger to copies; keep copies as quiet as the original.
-        super().__setstate__(state)
-        self._logger = imit_logger.configure(format_strs=[])
+        # imitation's __setstate__ would attach a fresh stdout logger (and a new folder in the temp dir, with log files)
+        # to copies: keep copies as quiet as the original.
+        super().__setstate__({**state, "_logger": quiet_logger()})
 
     # ------------------------------------------------------------------ setup
     def _build(self, observation_space: spaces.Space, action_space: spaces.Space) -> None:

@@ -4,7 +4,8 @@ on a held-out loss, divergence guard.
 Each phase of :class:`~sb3_rmbil.rmbil.RMBIL` (dynamics, controller, robust refinement, generator) is described by a
 :class:`Phase` (what to train, on which windows, with which loss) and run by :class:`PhaseRunner`, which owns what the
 phases share: the epoch structure and learning-rate schedule of the configuration, the random generator, the logger
-and the count of logged epochs. A finished phase is a :class:`PhaseResult`.
+and the count of logged epochs. A finished phase is a :class:`PhaseResult`. :func:`quiet_logger` is the logger of a fit
+that was given none.
 """
 
 from __future__ import annotations
@@ -20,12 +21,24 @@ from dataclasses import dataclass
 import torch
 import tqdm
 from imitation.util import logger as imit_logger
+from stable_baselines3.common import logger as sb_logger
 from torch import nn
 
 from sb3_rmbil.presets import RMBILConfig
 
 #: A phase is stopped as diverged when its epoch loss exceeds this multiple of its first epoch's loss.
 DIVERGENCE_FACTOR = 1e3
+
+
+def quiet_logger() -> imit_logger.HierarchicalLogger:
+    """imitation's logger with no output and no folder, for a fit (or a copy of one) given no logger.
+
+    ``imitation.util.logger.configure(format_strs=[])`` would make a new ``imitation-<time>`` folder in the temp dir
+    at every call and never remove it (imitation 1.0.1). This one records and dumps like it and writes nothing; only
+    its ``accumulate_means``, which needs a folder and which RMBIL does not use, is unavailable.
+    """
+    return imit_logger.HierarchicalLogger(sb_logger.Logger(folder=None, output_formats=[]), format_strs=[])
+
 
 #: The loss of one batch of training indices (a scalar tensor).
 LossFn = Callable[[torch.Tensor], torch.Tensor]

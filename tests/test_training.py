@@ -210,3 +210,19 @@ def test_step_tolerance_is_a_share_of_one_demonstrated_step(monkeypatch: pytest.
     assert seen[0].tol == pytest.approx(0.01) and seen[1].tol == pytest.approx(0.01 * step_var)
     with pytest.raises(ValueError, match="Unknown tolerance unit"):
         make_config("tiny", tol_unit="relative")
+
+
+def test_fits_and_copies_given_no_logger_leave_no_folders_in_the_temp_dir(tmp_path, monkeypatch) -> None:
+    """imitation's ``configure(format_strs=[])`` made an ``imitation-<time>`` folder per call (and a copy of an
+    imitation algorithm one with log files); the quiet logger has no folder."""
+    import copy
+    import tempfile
+
+    from sb3_rmbil import RMBILEnsemble
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    demos = input_affine.demonstrations(n_episodes=2, seed=3)
+    model = RMBIL(demos, rng=np.random.default_rng(0), sample_period=0.05, **TINY).learn(progress_bar=False)
+    copy.deepcopy(model)
+    RMBILEnsemble(demos, n_members=2, sample_period=0.05, **TINY)
+    assert list(tmp_path.iterdir()) == [] and training.quiet_logger().get_dir() is None

@@ -12,7 +12,6 @@ from typing import Any
 import numpy as np
 import torch as th
 from imitation.data import types
-from imitation.util import logger as imit_logger
 from torch import nn
 
 from benchmarks import methods as M
@@ -24,7 +23,7 @@ from benchmarks.reporting import plotting
 from benchmarks.reporting.tables import dynamics_markdown, to_csv
 from sb3_rmbil import RMBIL, demos
 from sb3_rmbil.networks import mlp
-from sb3_rmbil.training import Phase, PhaseRunner
+from sb3_rmbil.training import Phase, PhaseRunner, quiet_logger
 
 #: Open-loop horizon of the dynamics experiment (appendix D: 200 steps for Hopper/Walker2d, 50 for HalfCheetah).
 DYNAMICS_STEPS: dict[str, int] = {"Hopper": 200, "Walker2d": 200, "HalfCheetah": 50}
@@ -97,7 +96,7 @@ def train_one_step_mlp(
         th.arange(len(x)),
         lambda idx: th.mean((model(x[idx], u[idx]) - y[idx]) ** 2),
     )
-    result = PhaseRunner(th.Generator().manual_seed(seed)).run(phase, cfg, imit_logger.configure(format_strs=[]), progress_bar)
+    result = PhaseRunner(th.Generator().manual_seed(seed)).run(phase, cfg, quiet_logger(), progress_bar)
     return dict(epochs=result.epochs, loss=result.loss, seconds=result.seconds, batches=result.batches)
 
 

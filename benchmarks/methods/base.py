@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import abc
+import contextlib
 import copy
 import json
+import tempfile
 import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -92,17 +94,20 @@ class Learner(abc.ABC):
         demos = list(demos)
         if not demos:
             raise ValueError(f"{self.name}: no demonstrations.")
-        if log_dir is not None:
-            Path(log_dir).mkdir(parents=True, exist_ok=True)
-            logger = imit_logger.configure(str(log_dir), ["csv"])
-        else:
-            logger = imit_logger.configure(format_strs=[])
-        th.manual_seed(seed)
-        start = time.perf_counter()
-        try:
-            extra = self._fit(demos, env_id, seed, logger=logger, progress_bar=progress_bar)
-        finally:
-            logger.close()
+        with contextlib.ExitStack() as scratch:
+            if log_dir is None:
+                # No log files, but GAIL's and DART's accumulate_means need a folder: one that the fit removes.
+                log_dir, formats = scratch.enter_context(tempfile.TemporaryDirectory(prefix="sb3_rmbil-fit-")), []
+            else:
+                Path(log_dir).mkdir(parents=True, exist_ok=True)
+                formats = ["csv"]
+            logger = imit_logger.configure(str(log_dir), formats)
+            th.manual_seed(seed)
+            start = time.perf_counter()
+            try:
+                extra = self._fit(demos, env_id, seed, logger=logger, progress_bar=progress_bar)
+            finally:
+                logger.close()
         info: dict[str, Any] = dict(
             method=self.name,
             env_id=env_id,

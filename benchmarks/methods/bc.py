@@ -36,6 +36,7 @@ from benchmarks.methods.policies import (
 from benchmarks.seeds import MEMBER_SEED_STRIDE
 from sb3_rmbil import goals
 from sb3_rmbil.registry import Registry
+from sb3_rmbil.training import quiet_logger
 
 #: Every BC setting with its default (``BCLearner.defaults``). ``loss``, ``l2_weight``, ``n_epochs`` and ``n_members``
 #: were chosen by the sweeps of ``benchmarks/results/bc_tuning`` (tuning seeds and stream of their own; see its README).
@@ -340,7 +341,7 @@ def _train_member(
         ent_weight=float(settings["ent_weight"]),
         l2_weight=float(settings["l2_weight"]),
         device="cpu",
-        custom_logger=logger or imit_logger.configure(format_strs=[]),
+        custom_logger=logger or quiet_logger(),
     )
     trainer.loss_calculator = LOSSES.get(settings["loss"])(settings)
     curve: list[float] = []
@@ -366,9 +367,7 @@ def _train_member(
             select()
         policy.load_state_dict(best["state"])
     policy.set_training_mode(False)
-    return BCFit(
-        policy, steps, best.get("epoch"), min(curve) if curve else None, curve, seconds=time.perf_counter() - start
-    )
+    return BCFit(policy, steps, best.get("epoch"), min(curve) if curve else None, curve, seconds=time.perf_counter() - start)
 
 
 class BCLearner(Learner):

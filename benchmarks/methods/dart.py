@@ -223,9 +223,7 @@ def load_trajectories(path: str | os.PathLike) -> list[types.Trajectory]:
         for i in range(int(data["n"])):
             dict_keys = [name.split("__", 1)[1] for name in data.files if name.startswith(f"t{i}_obs__")]
             obs = types.DictObs({k: data[f"t{i}_obs__{k}"] for k in dict_keys}) if dict_keys else data[f"t{i}_obs"]
-            out.append(
-                types.Trajectory(obs=obs, acts=data[f"t{i}_acts"], infos=None, terminal=bool(data[f"t{i}_terminal"]))
-            )
+            out.append(types.Trajectory(obs=obs, acts=data[f"t{i}_acts"], infos=None, terminal=bool(data[f"t{i}_terminal"])))
     return out
 
 
@@ -335,9 +333,7 @@ def run_dart(
         if stored is None:  # fit the learner on the data so far and estimate the noise on the newest batch
             start = time.perf_counter()
             policy = fit_policy(data, k)
-            learner = np.asarray(
-                policy.predict(types.maybe_unwrap_dictobs(held_obs), deterministic=True)[0], dtype=np.float64
-            )
+            learner = np.asarray(policy.predict(types.maybe_unwrap_dictobs(held_obs), deterministic=True)[0], dtype=np.float64)
             cov = estimate_noise_covariance(learner, held_labels, noise_scale)
         data = list(demos) if k == 0 else data + newest  # the held-out batch joins the training data
         if stored is None:

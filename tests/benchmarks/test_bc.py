@@ -56,3 +56,15 @@ def test_bc_members_resume_from_the_checkpoint_folder_and_refuse_another_fits(tm
     with pytest.raises(ValueError, match="holds a BC member of another fit"):
         fit(tmp_path, l2_weight=1e-3)
     fit(tmp_path, log_interval=7)  # a setting that does not change a member resumes
+
+
+def test_a_fit_given_no_log_dir_leaves_no_folders_in_the_temp_dir(tmp_path: Path, monkeypatch) -> None:
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    demos = cells.load_demos("Hopper-v4", [0, 1, 2], "stochastic", 40)
+    M.make_learner("bc", n_epochs=1, n_members=2).fit(demos, "Hopper-v4", 0, progress_bar=False)
+    M.make_learner("dart", rounds=1, episodes_per_round=1, max_episode_steps=20, n_epochs=1, n_members=1).fit(
+        demos, "Hopper-v4", 0, progress_bar=False
+    )
+    assert list(tmp_path.iterdir()) == []  # the fits' scratch folder (DART's accumulate_means needs one) is removed
