@@ -141,14 +141,20 @@ class Learner(abc.ABC):
     ) -> dict[str, Any]:
         """Trains and sets ``self._policy``; returns the method's entries of the info dict."""
 
+    #: Settings added after run folders of this method existed, with the value that means what those folders hold:
+    #: left out of the fingerprint at that value, so the folders still resume.
+    legacy: ClassVar[dict[str, Any]] = {}
+
     def fingerprint(self) -> dict[str, Any]:
-        """What a run folder records of this method and a resumed run must match: its settings (JSON-able)."""
-        return self.settings
+        """What a run folder records of this method and a resumed run must match: its settings (JSON-able), without
+        those at their :attr:`legacy` value."""
+        return self.comparable(self.settings)
 
     def comparable(self, record: dict[str, Any]) -> dict[str, Any]:
-        """A stored fingerprint as :meth:`fingerprint` would write it today (the default: as it is), so that a run
-        folder written by older code is compared on what its settings mean, not on how they were written."""
-        return record
+        """A stored fingerprint as :meth:`fingerprint` would write it today (the default: without the settings at
+        their :attr:`legacy` value), so that a run folder written by older code is compared on what its settings
+        mean, not on how they were written."""
+        return {k: v for k, v in record.items() if self.legacy.get(k, object()) != v}
 
     def companion(self) -> str | None:
         """Name of a method whose fit on the same cell (env, demonstrations, seed) this fit starts from.

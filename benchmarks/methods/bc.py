@@ -42,6 +42,7 @@ from sb3_rmbil.training import quiet_logger
 #: were chosen by the sweeps of ``benchmarks/results/bc_tuning`` (tuning seeds and stream of their own; see its README).
 BC_DEFAULTS: dict[str, Any] = dict(
     loss="mse",
+    normalizer="demo",
     n_members=5,
     n_epochs=100,
     n_batches=None,
@@ -174,7 +175,8 @@ def train_bc(
     checkpoint_dir: str | os.PathLike | None = None,
 ) -> BCFit:
     """Fits ``n_members`` fresh 4 x 320 ELU policies with ``imitation``'s ``bc.BC`` (observations normalized with
-    demo statistics); with more than one, the policy is their :class:`EnsemblePolicy` (mean action).
+    demo statistics, unless ``normalizer="none"``); with more than one, the policy is their :class:`EnsemblePolicy`
+    (mean action).
 
     With ``validation_fraction > 0`` that share of the demonstrations (whole trajectories when there are two or more)
     is held out, and each member keeps the weights of its epoch with the lowest held-out action MSE: model selection
@@ -190,9 +192,11 @@ def train_bc(
         observation_space: Env observation space.
         action_space: Env action space.
         seed: Seed of the initialisation and of the batch sampling (member ``m``: ``seed + m * MEMBER_SEED_STRIDE``).
-        settings: See :data:`BC_DEFAULTS`: ``loss`` (:data:`LOSSES`), ``n_members``, ``n_epochs`` passes over the
-            training part (or ``n_batches`` batches when set), ``batch_size``, ``lr``, ``l2_weight`` (L2 on the weights,
-            both losses), ``ent_weight`` (``"nll"`` only), ``validation_fraction``, ``log_interval``.
+        settings: See :data:`BC_DEFAULTS`: ``loss`` (:data:`LOSSES`), ``normalizer`` (a name of
+            :data:`benchmarks.methods.policies.NORMALIZERS`: ``"demo"``, the training part's statistics, or ``"none"``),
+            ``n_members``, ``n_epochs`` passes over the training part (or ``n_batches`` batches when set),
+            ``batch_size``, ``lr``, ``l2_weight`` (L2 on the weights, both losses), ``ent_weight`` (``"nll"`` only),
+            ``validation_fraction``, ``log_interval``.
         logger: imitation logger (quiet when None).
         progress_bar: Show BC's progress bar.
         checkpoint_dir: When given, each finished member is saved there at once (``bc_member<m>_seed<s>.pt``), and
@@ -303,7 +307,8 @@ def _load_member(path: Path, fingerprint: dict[str, Any], observation_space: gym
             f"{path} holds a BC member of another fit (other data or settings); remove it, or give the fit another "
             "checkpoint folder."
         )
-    policy = load_policy_state(make_policy(observation_space, action_space, "demo"), stored["state"])
+    normalizer = fingerprint["settings"].get("normalizer", "demo")
+    policy = load_policy_state(make_policy(observation_space, action_space, normalizer), stored["state"])
     return BCFit(
         policy,
         int(meta["gradient_steps"]),
@@ -328,8 +333,10 @@ def _train_member(
     """One policy of :func:`train_bc`: ``bc.BC`` on ``transitions``, the epoch kept by held-out action MSE."""
     start = time.perf_counter()
     th.manual_seed(seed)
-    policy = make_policy(observation_space, action_space, "demo")
-    policy.features_extractor.set_statistics(transitions.obs)
+    normalizer = settings.get("normalizer", "demo")
+    policy = make_policy(observation_space, action_space, normalizer)
+    if normalizer == "demo":
+        policy.features_extractor.set_statistics(transitions.obs)
     trainer = bc.BC(
         observation_space=observation_space,
         action_space=action_space,
@@ -380,6 +387,7 @@ class BCLearner(Learner):
 
     name = "bc"
     defaults: ClassVar[dict[str, Any]] = dict(BC_DEFAULTS)
+    legacy: ClassVar[dict[str, Any]] = dict(normalizer="demo")  # run folders written before the setting
 
     def _fit(self, demos, env_id, seed, *, logger, progress_bar) -> dict[str, Any]:
         obs_space, act_space, _ = env_spaces(env_id)
@@ -407,5 +415,9 @@ class BCLearner(Learner):
         state = read_policy_state(directory / "policy.pt")
         # The file says what it holds (fits written before ``n_members`` existed have no such setting).
         n_members = len({k.split(".")[1] for k in state if k.startswith("members.")})
-        fresh = make_ensemble(obs_space, act_space, n_members) if n_members else make_policy(obs_space, act_space, "demo")
+        normalizer = self.settings.get("normalizer", "demo")
+        if n_members:
+            fresh = make_ensemble(obs_space, act_space, n_members, normalizer)
+        else:
+            fresh = make_policy(obs_space, act_space, normalizer)
         self._policy = behind_space(load_policy_state(fresh, state), env_space)

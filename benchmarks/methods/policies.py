@@ -60,6 +60,8 @@ NORMALIZERS: Registry[dict[str, Any]] = Registry(
     {
         # Fixed statistics of the training data (BC, DART).
         "demo": dict(features_extractor_class=DemoNormalizeExtractor),
+        # None: the raw observations (BC, DART; for data whose spread is far below the states met at evaluation).
+        "none": dict(features_extractor_class=FlattenExtractor),
         # imitation's running normalization, as its tuned GAIL configs use for the RL generator.
         "running": dict(
             features_extractor_class=NormalizeFeaturesExtractor,

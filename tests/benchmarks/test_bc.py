@@ -68,3 +68,22 @@ def test_a_fit_given_no_log_dir_leaves_no_folders_in_the_temp_dir(tmp_path: Path
         demos, "Hopper-v4", 0, progress_bar=False
     )
     assert list(tmp_path.iterdir()) == []  # the fits' scratch folder (DART's accumulate_means needs one) is removed
+
+
+def test_bc_without_input_normalization_trains_saves_and_loads_and_old_run_folders_still_resume(tmp_path: Path) -> None:
+    from benchmarks.methods.policies import DemoNormalizeExtractor
+
+    demos = cells.load_demos("Hopper-v4", [0, 1], "stochastic", 40)
+    raw = M.make_learner("bc", normalizer="none", n_epochs=1, n_members=2, log_interval=10_000)
+    info = raw.fit(demos, "Hopper-v4", 0, progress_bar=False)
+    assert not any(isinstance(m.features_extractor, DemoNormalizeExtractor) for m in raw.policy.members)
+    raw.save(tmp_path)
+    again = M.BCLearner.load(tmp_path, "Hopper-v4", info["settings"])
+    obs = np.asarray(demos[0].obs[:7], dtype=np.float32)
+    np.testing.assert_array_equal(again.policy.predict(obs)[0], raw.policy.predict(obs)[0])
+    # A run folder written before the setting existed holds demo-normalized BC: it compares equal to the default.
+    default = M.make_learner("bc")
+    written_before = {k: v for k, v in default.settings.items() if k != "normalizer"}
+    assert default.comparable(written_before) == default.fingerprint() != raw.fingerprint()
+    with pytest.raises(ValueError, match="Unknown normalizer 'minmax'"):
+        M.make_learner("bc", normalizer="minmax", n_epochs=1, n_members=1).fit(demos, "Hopper-v4", 0, progress_bar=False)
