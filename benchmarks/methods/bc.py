@@ -8,7 +8,7 @@ import hashlib
 import json
 import os
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -265,6 +265,24 @@ def train_bc(
     )
 
 
+def array_digest(arrays: Iterable[np.ndarray | None]) -> str:
+    """SHA-256 of ``arrays`` as float32 bytes, in order (None skipped): what a checkpoint of a fit records of its data,
+    so that a checkpoint of other data is refused."""
+    digest = hashlib.sha256()
+    for array in arrays:
+        if array is not None:
+            digest.update(np.ascontiguousarray(array, dtype=np.float32).tobytes())
+    return digest.hexdigest()
+
+
+def write_atomically(path: Path, write: Callable[[Path], None]) -> None:
+    """Calls ``write`` on a temporary name beside ``path`` and renames the file into place, so an interrupted write
+    leaves no file at ``path`` (a checkpoint exists whole or not at all)."""
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    write(tmp)
+    os.replace(tmp, path)
+
+
 #: Settings that do not change what a member learns: a member file written under other values still resumes.
 _NOT_IN_MEMBER: frozenset[str] = frozenset({"n_members", "log_interval"})
 
@@ -273,12 +291,9 @@ def _member_fingerprint(
     transitions: types.Transitions, val_obs: np.ndarray | None, val_acts: np.ndarray | None, settings: dict[str, Any]
 ) -> dict[str, Any]:
     """What a member file must match to resume: the member's settings and a digest of its training and held-out data."""
-    digest = hashlib.sha256()
-    for array in (transitions.obs, transitions.acts, val_obs, val_acts):
-        if array is not None:
-            digest.update(np.ascontiguousarray(array, dtype=np.float32).tobytes())
+    digest = array_digest((transitions.obs, transitions.acts, val_obs, val_acts))
     kept = {k: v for k, v in settings.items() if k not in _NOT_IN_MEMBER}
-    return json.loads(json.dumps(dict(settings=kept, data_sha256=digest.hexdigest(), n_transitions=len(transitions))))
+    return json.loads(json.dumps(dict(settings=kept, data_sha256=digest, n_transitions=len(transitions))))
 
 
 def _save_member(path: Path, fit: BCFit, fingerprint: dict[str, Any]) -> None:
@@ -293,9 +308,7 @@ def _save_member(path: Path, fit: BCFit, fingerprint: dict[str, Any]) -> None:
     )
     path.parent.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().clone().cpu() for k, v in fit.policy.state_dict().items()}
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    th.save(dict(state=state, meta=json.dumps(meta)), tmp)
-    os.replace(tmp, path)  # an interrupted write leaves no member file
+    write_atomically(path, lambda tmp: th.save(dict(state=state, meta=json.dumps(meta)), tmp))
 
 
 def _load_member(path: Path, fingerprint: dict[str, Any], observation_space: gym.Space, action_space: gym.Space) -> BCFit:

@@ -27,7 +27,6 @@ there, and an interrupted fit resumes from them, to the same result as an uninte
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import time
@@ -44,7 +43,15 @@ from imitation.data.wrappers import RolloutInfoWrapper
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
-from benchmarks.methods.bc import BC_DEFAULTS, BCLearner, as_float32, split_heldout, train_bc
+from benchmarks.methods.bc import (
+    BC_DEFAULTS,
+    BCLearner,
+    array_digest,
+    as_float32,
+    split_heldout,
+    train_bc,
+    write_atomically,
+)
 from benchmarks.methods.evaluation import env_spaces
 from sb3_rmbil import experts
 
@@ -227,15 +234,6 @@ def load_trajectories(path: str | os.PathLike) -> list[types.Trajectory]:
     return out
 
 
-def _demos_digest(demos: Sequence[types.Trajectory]) -> str:
-    """A digest of the demonstrations' observations and actions: a round checkpoint of other data is refused."""
-    digest = hashlib.sha256()
-    for traj in demos:
-        digest.update(np.ascontiguousarray(_rows(traj.obs), dtype=np.float32).tobytes())
-        digest.update(np.ascontiguousarray(traj.acts, dtype=np.float32).tobytes())
-    return digest.hexdigest()
-
-
 class _RoundStore:
     """Finished DART rounds in a checkpoint folder: ``dart_round<k>.npz`` (the labelled rollouts) and
     ``dart_round<k>.json`` (the round's record, counts, the generator's state after it, and the fit's fingerprint),
@@ -259,13 +257,9 @@ class _RoundStore:
         if self.folder is None:
             return
         self.folder.mkdir(parents=True, exist_ok=True)
-        for name, write in (
-            (f"dart_round{k}.npz", lambda f: save_trajectories(f, trajectories)),
-            (f"dart_round{k}.json", lambda f: Path(f).write_text(json.dumps(dict(state, fingerprint=self.fingerprint)))),
-        ):
-            tmp = self.folder / f".{name}.tmp-{os.getpid()}"
-            write(tmp)
-            os.replace(tmp, self.folder / name)
+        write_atomically(self.folder / f"dart_round{k}.npz", lambda f: save_trajectories(f, trajectories))
+        record = json.dumps(dict(state, fingerprint=self.fingerprint))
+        write_atomically(self.folder / f"dart_round{k}.json", lambda f: f.write_text(record))
 
 
 def run_dart(
@@ -316,7 +310,7 @@ def run_dart(
     store = _RoundStore(
         None if checkpoint_dir is None else Path(checkpoint_dir),
         dict(
-            demos_sha256=_demos_digest(demos),
+            demos_sha256=array_digest(a for t in demos for a in (_rows(t.obs), t.acts)),
             rounds=rounds,
             episodes_per_round=episodes_per_round,
             noise_scale=noise_scale,

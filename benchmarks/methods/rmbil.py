@@ -67,6 +67,7 @@ class RMBILLearner(Learner):
         device="cpu",
         n_members=1,
     )
+    legacy: ClassVar[dict[str, Any]] = _LEGACY  # settings and configuration fields alike
 
     def fingerprint(self) -> dict[str, Any]:
         """The settings plus the configuration they resolve to, so that a resumed run notices a preset whose
@@ -78,13 +79,9 @@ class RMBILLearner(Learner):
     def comparable(self, record: dict[str, Any]) -> dict[str, Any]:
         """``record`` without the settings and configuration fields that hold their :data:`_LEGACY` value: a folder
         written before a field existed and one written with it at that value compare equal."""
-
-        def strip(entries: dict[str, Any]) -> dict[str, Any]:
-            return {k: v for k, v in entries.items() if _LEGACY.get(k, object()) != v}
-
-        out = strip({k: v for k, v in record.items() if k != "config"})
+        out = super().comparable({k: v for k, v in record.items() if k != "config"})
         if "config" in record:
-            out["config"] = strip(record["config"])
+            out["config"] = super().comparable(record["config"])
         return out
 
     @property
