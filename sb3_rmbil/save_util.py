@@ -11,6 +11,7 @@ import io
 import json
 import os
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +23,30 @@ from sb3_rmbil.version import __version__
 
 FORMAT_VERSION = 1
 _JSON, _STATE = "rmbil.json", "state.pth"
+
+
+def write_atomically(path: str | os.PathLike, write: Callable[[Path], None]) -> Path:
+    """Calls ``write`` on a temporary name beside ``path`` and renames the file into place.
+
+    A reader never sees a half-written file, and an interrupted or failed write leaves nothing: the temporary file
+    (named for this process, so parallel writers never share one) is removed before the error propagates.
+
+    Args:
+        path: Destination file; replaced if it exists (callers that must not overwrite check before).
+        write: Writes the whole file to the path it is given.
+
+    Returns:
+        ``path`` as a :class:`~pathlib.Path`.
+    """
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
 
 
 def box_to_json(space: spaces.Box) -> dict[str, Any]:
@@ -59,12 +84,13 @@ def save_archive(path: str | os.PathLike, kind: str, meta: dict[str, Any], state
     buffer = io.BytesIO()
     torch.save(state, buffer)
     header = {"format": kind, "format_version": FORMAT_VERSION, "sb3_rmbil_version": __version__, **meta}
-    tmp = path.with_name(path.name + ".tmp")
-    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as archive:
-        archive.writestr(_JSON, json.dumps(header, indent=2))
-        archive.writestr(_STATE, buffer.getvalue())
-    os.replace(tmp, path)
-    return path
+
+    def write(tmp: Path) -> None:
+        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+            archive.writestr(_JSON, json.dumps(header, indent=2))
+            archive.writestr(_STATE, buffer.getvalue())
+
+    return write_atomically(path, write)
 
 
 def load_archive(

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks.harness.config import HarnessConfig, RunSettingsError
+from sb3_rmbil.save_util import write_atomically
 
 
 def write_once(path: Path, data: str | bytes) -> None:
@@ -59,9 +60,7 @@ def write_cell(path: Path, obj: Any) -> bool:
 def replace_file(path: Path, data: str | bytes) -> None:
     """Writes a summary file atomically, replacing the previous version (summaries are derived from the cells)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    (tmp.write_bytes if isinstance(data, bytes) else tmp.write_text)(data)
-    os.replace(tmp, path)
+    write_atomically(path, lambda tmp: (tmp.write_bytes if isinstance(data, bytes) else tmp.write_text)(data))
 
 
 def read_json(path: Path) -> Any:

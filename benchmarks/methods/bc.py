@@ -36,6 +36,7 @@ from benchmarks.methods.policies import (
 from benchmarks.seeds import MEMBER_SEED_STRIDE
 from sb3_rmbil import goals
 from sb3_rmbil.registry import Registry
+from sb3_rmbil.save_util import write_atomically
 from sb3_rmbil.training import quiet_logger
 
 #: Every BC setting with its default (``BCLearner.defaults``). ``loss``, ``l2_weight``, ``n_epochs`` and ``n_members``
@@ -273,14 +274,6 @@ def array_digest(arrays: Iterable[np.ndarray | None]) -> str:
         if array is not None:
             digest.update(np.ascontiguousarray(array, dtype=np.float32).tobytes())
     return digest.hexdigest()
-
-
-def write_atomically(path: Path, write: Callable[[Path], None]) -> None:
-    """Calls ``write`` on a temporary name beside ``path`` and renames the file into place, so an interrupted write
-    leaves no file at ``path`` (a checkpoint exists whole or not at all)."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    write(tmp)
-    os.replace(tmp, path)
 
 
 #: Settings that do not change what a member learns: a member file written under other values still resumes.

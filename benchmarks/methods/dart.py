@@ -50,10 +50,10 @@ from benchmarks.methods.bc import (
     as_float32,
     split_heldout,
     train_bc,
-    write_atomically,
 )
 from benchmarks.methods.evaluation import env_spaces
 from sb3_rmbil import experts
+from sb3_rmbil.save_util import write_atomically
 
 
 def estimate_noise_covariance(learner_actions: np.ndarray, expert_actions: np.ndarray, scale: float = 1.0) -> np.ndarray:
