@@ -278,6 +278,8 @@ def array_digest(arrays: Iterable[np.ndarray | None]) -> str:
 
 #: Settings that do not change what a member learns: a member file written under other values still resumes.
 _NOT_IN_MEMBER: frozenset[str] = frozenset({"n_members", "log_interval"})
+#: Settings added after member files were first written, at the value those files were trained with.
+_MEMBER_LEGACY: dict[str, Any] = dict(normalizer="demo")
 
 
 def _member_fingerprint(
@@ -287,6 +289,13 @@ def _member_fingerprint(
     digest = array_digest((transitions.obs, transitions.acts, val_obs, val_acts))
     kept = {k: v for k, v in settings.items() if k not in _NOT_IN_MEMBER}
     return json.loads(json.dumps(dict(settings=kept, data_sha256=digest, n_transitions=len(transitions))))
+
+
+def _comparable_fingerprint(fingerprint: dict[str, Any]) -> dict[str, Any]:
+    """``fingerprint`` without the settings at their :data:`_MEMBER_LEGACY` value, so that a member file written
+    before such a setting existed resumes a fit that uses its old value, and only that one."""
+    settings = {k: v for k, v in fingerprint["settings"].items() if _MEMBER_LEGACY.get(k, object()) != v}
+    return {**fingerprint, "settings": settings}
 
 
 def _save_member(path: Path, fit: BCFit, fingerprint: dict[str, Any]) -> None:
@@ -308,7 +317,7 @@ def _load_member(path: Path, fingerprint: dict[str, Any], observation_space: gym
     """A member written by :func:`_save_member`, refused when it belongs to another fit."""
     stored = th.load(path, map_location="cpu", weights_only=True)
     meta = json.loads(stored["meta"])
-    if meta["fingerprint"] != fingerprint:
+    if _comparable_fingerprint(meta["fingerprint"]) != _comparable_fingerprint(fingerprint):
         raise ValueError(
             f"{path} holds a BC member of another fit (other data or settings); remove it, or give the fit another "
             "checkpoint folder."

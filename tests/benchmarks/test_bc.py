@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import gymnasium as gym
@@ -56,6 +57,28 @@ def test_bc_members_resume_from_the_checkpoint_folder_and_refuse_another_fits(tm
     with pytest.raises(ValueError, match="holds a BC member of another fit"):
         fit(tmp_path, l2_weight=1e-3)
     fit(tmp_path, log_interval=7)  # a setting that does not change a member resumes
+
+
+def test_a_member_file_written_before_the_normalizer_setting_resumes_only_a_demo_normalized_fit(tmp_path: Path) -> None:
+    from benchmarks.methods.bc import BC_DEFAULTS, train_bc
+
+    demos = cells.load_demos("Hopper-v4", [0, 1], "stochastic", 40)
+    env = gym.make("Hopper-v4")
+    settings = dict(BC_DEFAULTS, n_epochs=1, n_members=1, log_interval=10_000)
+
+    def fit(**changes):  # noqa: ANN003, ANN202
+        return train_bc(demos, env.observation_space, env.action_space, 5, dict(settings, **changes), None, False, tmp_path)
+
+    first = fit()
+    (member,) = tmp_path.iterdir()
+    stored = th.load(member, weights_only=True)
+    meta = json.loads(stored["meta"])
+    del meta["fingerprint"]["settings"]["normalizer"]  # as the code before the setting wrote it
+    th.save(dict(state=stored["state"], meta=json.dumps(meta)), member)
+    again = fit()
+    assert again.resumed == [0] and again.validation_mse == pytest.approx(first.validation_mse)
+    with pytest.raises(ValueError, match="holds a BC member of another fit"):
+        fit(normalizer="none")  # the old file holds a demo-normalized member
 
 
 def test_a_fit_given_no_log_dir_leaves_no_folders_in_the_temp_dir(tmp_path: Path, monkeypatch) -> None:
