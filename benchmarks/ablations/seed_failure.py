@@ -13,7 +13,8 @@ For the one-model RMBIL fits of one env and number of demonstrations in a harnes
 * **ensembles**: the mean clipped action of all fits and of every pair (``sb3_rmbil.RMBILEnsemble.from_members``).
 
 With ``--members``, the run's ``rmbil`` fits are ensembles (``--set rmbil.n_members=N``): it rates each member alone
-and the ensemble on the tuning stream (``ensemble_members_<env>_n<demos>.md``). With ``--singles`` it only rates each
+and the ensemble on the tuning stream (``ensemble_members_<env>_n<demos>.md``; with ``--method mbil`` the run's MBIL
+ensembles, ``ensemble_members_mbil_<env>_n<demos>.md``). With ``--singles`` it only rates each
 single fit on the tuning stream, beside its harness return (``single_fits_<env>_n<demos>.md``): the comparison with
 ensemble members alone, which are single fits of the same seeds. With ``--generators``, the run's single fits carry
 several CVAEs (``--set rmbil.generator_members=N``): it rates each CVAE alone with the fit's own Neural ODE and
@@ -130,10 +131,11 @@ def _real_divergence(model: RMBIL, env_id: str, cloud: np.ndarray, episodes: int
     )
 
 
-def _finished_fits(run: Path, env_id: str, n_demos: int) -> tuple[Path, list[str]]:
-    """The ``rmbil`` fit folder of ``run`` for ``env_id`` and the names of its finished fits ``n<n_demos>_s*``
+def _finished_fits(run: Path, env_id: str, n_demos: int, method: str = "rmbil") -> tuple[Path, list[str]]:
+    """The ``method`` fit folder of ``run`` for ``env_id`` and the names of its finished fits ``n<n_demos>_s*``
     (:func:`~benchmarks.ablations.stored_fits`), by training seed."""
-    return fits_root(run, env_id, "rmbil"), [folder.name for folder in stored_fits(run, env_id, n_demos).values()]
+    fits = stored_fits(run, env_id, n_demos, method)
+    return fits_root(run, env_id, method), [folder.name for folder in fits.values()]
 
 
 def analyse(run: Path, env_id: str, n_demos: int, episodes: int = 20, real_episodes: int = 4, steps: int = 300) -> dict:
@@ -174,9 +176,10 @@ def analyse(run: Path, env_id: str, n_demos: int, episodes: int = 20, real_episo
     return dict(env_id=env_id, n_demos=n_demos, run=str(run), fits=rows, tuning_stream_single=singles, ensembles=ensembles)
 
 
-def ensemble_members(run: Path, env_id: str, n_demos: int, episodes: int = 20) -> dict:
-    """Each member of the ``rmbil`` ensemble fits ``n<n_demos>_s*`` of ``run``, and the ensemble, on the tuning stream."""
-    fit_root, cells = _finished_fits(run, env_id, n_demos)
+def ensemble_members(run: Path, env_id: str, n_demos: int, episodes: int = 20, method: str = "rmbil") -> dict:
+    """Each member of the ``method`` (``rmbil`` or ``mbil``) ensemble fits ``n<n_demos>_s*`` of ``run``, and the
+    ensemble, on the tuning stream."""
+    fit_root, cells = _finished_fits(run, env_id, n_demos, method)
     out = {}
     for name in cells:
         ensemble = RMBILEnsemble.load(fit_root / name / "rmbil.zip", device="cpu")
@@ -186,7 +189,7 @@ def ensemble_members(run: Path, env_id: str, n_demos: int, episodes: int = 20) -
             members[str(seed)] = _normalized_mean(env_id, returns)
         returns, _ = evaluate_returns(ensemble.policy, env_id, episodes, TUNE_EVAL_SEED)
         out[name] = dict(members=members, ensemble=_normalized_mean(env_id, returns))
-    return dict(env_id=env_id, n_demos=n_demos, run=str(run), cells=out)
+    return dict(env_id=env_id, n_demos=n_demos, run=str(run), method=method, cells=out)
 
 
 def single_fits(run: Path, env_id: str, n_demos: int, episodes: int = 20) -> dict:
@@ -270,7 +273,8 @@ def singles_to_markdown(result: dict) -> str:
 def members_to_markdown(result: dict) -> str:
     """:func:`ensemble_members` as a Markdown table."""
     lines = [
-        f"# Members of the RMBIL ensembles: {result['env_id']}, {result['n_demos']} demonstrations (`{result['run']}`)",
+        f"# Members of the {result.get('method', 'rmbil').upper()} ensembles: {result['env_id']}, {result['n_demos']} "
+        f"demonstrations (`{result['run']}`)",
         "",
         "Normalized return on the tuning stream (20 episodes), each member alone and the ensemble.",
         "",
@@ -317,17 +321,21 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--members", action="store_true", help="the run's rmbil fits are ensembles: rate each member")
     p.add_argument("--singles", action="store_true", help="only rate each single fit on the tuning stream")
     p.add_argument("--generators", action="store_true", help="the fits carry several CVAEs: rate each one alone")
+    p.add_argument("--method", default="rmbil", choices=["rmbil", "mbil"], help="with --members: whose ensembles")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     out = args.out or args.run
     modes = {"ensemble_members": args.members, "single_fits": args.singles, "generator_members": args.generators}
     if sum(modes.values()) > 1:
         raise SystemExit("pass at most one of --members, --singles and --generators.")
+    if args.method != "rmbil" and not args.members:
+        raise SystemExit(f"--method {args.method} rates ensemble members: pass --members too.")
     kind = next((k for k, on in modes.items() if on), "seed_failure")
+    kind += "" if args.method == "rmbil" else f"_{args.method}"
     stem = out / f"{kind}_{env_tag(args.env)}_n{args.demos}"
     refuse_existing(stem)
     if args.members:
-        result = ensemble_members(args.run, args.env, args.demos, args.episodes)
+        result = ensemble_members(args.run, args.env, args.demos, args.episodes, args.method)
         table = members_to_markdown(result)
     elif args.generators:
         result = generator_members(args.run, args.env, args.demos, args.episodes)

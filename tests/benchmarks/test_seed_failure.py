@@ -16,17 +16,17 @@ from sb3_rmbil import demos
 from tests.harness_settings import TINY_RMBIL
 
 
-def _tiny_run(run_dir: Path, seeds: list[int], overrides: dict = TINY_RMBIL, **settings) -> Path:
-    """A run folder with the one-demonstration ``rmbil`` cells of ``seeds`` (tiny fits, one episode each)."""
+def _tiny_run(run_dir: Path, seeds: list[int], overrides: dict = TINY_RMBIL, method: str = "rmbil", **settings) -> Path:
+    """A run folder with the one-demonstration ``method`` cells of ``seeds`` (tiny fits, one episode each)."""
     config = hconfig.HarnessConfig(
         run_dir=run_dir,
-        method_settings={"rmbil": dict(overrides=overrides, eval_gains=[0.1], **settings)},
+        method_settings={method: dict(overrides=overrides, eval_gains=[0.1], **settings)},
         eval_episodes=1,
         max_demo_steps=50,
         eval_envs=1,
         progress=False,
     )
-    experiments.run_experiments(config, ["demos"], ["Hopper-v4"], ["rmbil"], [1], seeds, [1])
+    experiments.run_experiments(config, ["demos"], ["Hopper-v4"], [method], [1], seeds, [1])
     return run_dir
 
 
@@ -66,6 +66,18 @@ def test_members_mode_rates_each_member_of_ensemble_fits(tmp_path_factory) -> No
     result = json.loads((run_dir / "ensemble_members_Hopper-v4_n1.json").read_text())
     assert list(result["cells"]["n1_s0"]["members"]) == ["0", str(MEMBER_SEED_STRIDE)]
     assert "| n1_s0 |" in (run_dir / "ensemble_members_Hopper-v4_n1.md").read_text()
+
+
+def test_members_mode_rates_the_members_of_mbil_ensembles_with_method_mbil(tmp_path_factory) -> None:
+    run_dir = _tiny_run(tmp_path_factory.mktemp("mbil") / "run", [0], method="mbil", n_members=2, reuse_dynamics=False)
+    with pytest.raises(SystemExit, match="pass --members too"):
+        seed_failure.main(["--run", str(run_dir), "--demos", "1", "--method", "mbil"])
+    with pytest.raises(SystemExit, match="no finished fit"):  # the run holds no rmbil fits
+        seed_failure.main(["--run", str(run_dir), "--demos", "1", "--members", "--episodes", "1"])
+    seed_failure.main(["--run", str(run_dir), "--demos", "1", "--members", "--method", "mbil", "--episodes", "1"])
+    result = json.loads((run_dir / "ensemble_members_mbil_Hopper-v4_n1.json").read_text())
+    assert result["method"] == "mbil" and list(result["cells"]["n1_s0"]["members"]) == ["0", str(MEMBER_SEED_STRIDE)]
+    assert (run_dir / "ensemble_members_mbil_Hopper-v4_n1.md").read_text().startswith("# Members of the MBIL ensembles")
 
 
 def test_singles_rate_each_fit_beside_its_harness_return(tiny_run: Path, tmp_path: Path) -> None:
