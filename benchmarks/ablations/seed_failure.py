@@ -273,7 +273,7 @@ def singles_to_markdown(result: dict) -> str:
 def members_to_markdown(result: dict) -> str:
     """:func:`ensemble_members` as a Markdown table."""
     lines = [
-        f"# Members of the {result.get('method', 'rmbil').upper()} ensembles: {result['env_id']}, {result['n_demos']} "
+        f"# Members of the {result['method'].upper()} ensembles: {result['env_id']}, {result['n_demos']} "
         f"demonstrations (`{result['run']}`)",
         "",
         "Normalized return on the tuning stream (20 episodes), each member alone and the ensemble.",

@@ -25,6 +25,12 @@ def _jsonable(value: Any) -> Any:
     return json.loads(json.dumps(value, default=lambda o: o.item() if hasattr(o, "item") else str(o)))
 
 
+def drop_legacy(record: dict[str, Any], legacy: dict[str, Any]) -> dict[str, Any]:
+    """``record`` without the settings at their ``legacy`` value (settings added later, at the value that means what
+    records written before them hold)."""
+    return {k: v for k, v in record.items() if legacy.get(k, object()) != v}
+
+
 class Learner(abc.ABC):
     """One imitation method with the harness's fit/predict interface.
 
@@ -154,7 +160,7 @@ class Learner(abc.ABC):
         """A stored fingerprint as :meth:`fingerprint` would write it today (the default: without the settings at
         their :attr:`legacy` value), so that a run folder written by older code is compared on what its settings
         mean, not on how they were written."""
-        return {k: v for k, v in record.items() if self.legacy.get(k, object()) != v}
+        return drop_legacy(record, self.legacy)
 
     def companion(self) -> str | None:
         """Name of a method whose fit on the same cell (env, demonstrations, seed) this fit starts from.

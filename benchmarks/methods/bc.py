@@ -21,7 +21,7 @@ from imitation.util import logger as imit_logger
 from imitation.util import util
 from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 
-from benchmarks.methods.base import Learner
+from benchmarks.methods.base import Learner, drop_legacy
 from benchmarks.methods.evaluation import env_spaces
 from benchmarks.methods.policies import (
     EnsemblePolicy,
@@ -278,8 +278,8 @@ def array_digest(arrays: Iterable[np.ndarray | None]) -> str:
 
 #: Settings that do not change what a member learns: a member file written under other values still resumes.
 _NOT_IN_MEMBER: frozenset[str] = frozenset({"n_members", "log_interval"})
-#: Settings added after member files were first written, at the value those files were trained with.
-_MEMBER_LEGACY: dict[str, Any] = dict(normalizer="demo")
+#: Settings added after run folders and member files were first written, at the value those were trained with.
+_LEGACY: dict[str, Any] = dict(normalizer="demo")
 
 
 def _member_fingerprint(
@@ -292,10 +292,9 @@ def _member_fingerprint(
 
 
 def _comparable_fingerprint(fingerprint: dict[str, Any]) -> dict[str, Any]:
-    """``fingerprint`` without the settings at their :data:`_MEMBER_LEGACY` value, so that a member file written
-    before such a setting existed resumes a fit that uses its old value, and only that one."""
-    settings = {k: v for k, v in fingerprint["settings"].items() if _MEMBER_LEGACY.get(k, object()) != v}
-    return {**fingerprint, "settings": settings}
+    """``fingerprint`` without the settings at their :data:`_LEGACY` value, so that a member file written before such
+    a setting existed resumes a fit that uses its old value, and only that one."""
+    return {**fingerprint, "settings": drop_legacy(fingerprint["settings"], _LEGACY)}
 
 
 def _save_member(path: Path, fit: BCFit, fingerprint: dict[str, Any]) -> None:
@@ -402,7 +401,7 @@ class BCLearner(Learner):
 
     name = "bc"
     defaults: ClassVar[dict[str, Any]] = dict(BC_DEFAULTS)
-    legacy: ClassVar[dict[str, Any]] = dict(normalizer="demo")  # run folders written before the setting
+    legacy: ClassVar[dict[str, Any]] = _LEGACY
 
     def _fit(self, demos, env_id, seed, *, logger, progress_bar) -> dict[str, Any]:
         obs_space, act_space, _ = env_spaces(env_id)
