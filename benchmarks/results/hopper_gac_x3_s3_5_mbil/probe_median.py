@@ -1,9 +1,11 @@
 """A probe: does the ensemble's per-dimension median action hold a cell whose mean action does not?
 
-For each finished MBIL ensemble fit ``n<demos>_s*`` of a run, it rates the ensemble with its mean clipped action
-(the library's) and with the per-dimension median of its members' clipped actions, on the tuning stream (20
-episodes, ``benchmarks.seeds.TUNE_EVAL_SEED``, never the harness's evaluation stream). With three members the
-median is robust to one member that acts far from the other two. Run it from the repository root::
+For each finished ensemble fit ``n<demos>_s*`` of a run's ``METHOD`` (``mbil`` unless named; ``rmbil`` works too),
+it rates the ensemble with its mean clipped action (the library's) and with the per-dimension median of its
+members' clipped actions, on the tuning stream (20 episodes, ``benchmarks.seeds.TUNE_EVAL_SEED``, never the
+harness's evaluation stream). With three members the median is robust to one member that acts far from the other
+two; with an even number it is the lower of the two middle actions (``torch.median``). Run it from the repository
+root::
 
     PYTHONPATH=. python benchmarks/results/hopper_gac_x3_s3_5_mbil/probe_median.py RUN_FOLDER DEMOS [METHOD [ENV]]
 
