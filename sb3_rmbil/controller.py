@@ -91,6 +91,8 @@ def closed_loop_rollout(
     At step ``k`` the controller picks ``u_k = pi_phi(K_n (x_r[k+1] - x_k), x_k)`` and the dynamics integrates one ZOH
     interval from ``x_k`` under ``u_k``. With noise injection (Prop. 3.2) the controller sees ``x'_k ~ N(x_k, sigma_x)``
     instead, and the dynamics integrates from ``x'_k`` (target ``"state"``) or from ``x_k`` (target ``"observation"``).
+    With target ``"action"`` the controller sees ``x_k`` and the dynamics integrates ``u'_k ~ N(u_k, sigma_x)``, clamped
+    to the bounds; the returned actions are the controller's own ``u_k``.
 
     Args:
         dynamics: The (frozen) Neural ODE.
@@ -109,11 +111,12 @@ def closed_loop_rollout(
     x = x0
     states, actions = [], []
     for k in range(references.shape[1]):
-        seen = x if noise is None else noise(x, k)
+        on_action = noise is not None and noise.target == "action"
+        seen = x if noise is None or on_action else noise(x, k)
         if noise is not None and noise.target == "state":
             x = seen
         u = clamp_actions(controller.track(seen, references[:, k], gain), action_bounds)
-        x = dynamics.step(x, u, dt)
+        x = dynamics.step(x, clamp_actions(noise(u, k), action_bounds) if on_action else u, dt)
         states.append(x)
         actions.append(u)
     return torch.stack(states, dim=1), torch.stack(actions, dim=1)

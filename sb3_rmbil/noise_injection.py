@@ -16,6 +16,9 @@ What the noise perturbs is a second choice (:data:`NOISE_TARGETS`):
   reject, as DART perturbs the expert's trajectory).
 * ``"observation"``: only the state the controller sees (``pi_phi`` and ``nu``), while ``f_theta`` integrates from the
   clean state; this is appendix A's Eq. (23), where "the noise is injected outside of the system dynamics".
+* ``"action"``: the action that ``f_theta`` integrates, ``u' = u + sigma_x * eps`` in normalized action units (and
+  clamped to the actuators' bounds), while the controller sees the clean state: a disturbance that enters where the
+  actuators do, so the model itself shapes it (beyond the paper; issue #15 lists action noise among its candidates).
 """
 
 from __future__ import annotations
@@ -34,15 +37,18 @@ NOISE_TARGETS: Registry[str] = Registry(
     {
         "state": "the model integrates from the perturbed state",
         "observation": "only the controller sees the perturbed state",
+        "action": "the model integrates a perturbed action; the controller sees the clean state",
     },
 )
 
 
 class StateNoiseInjection:
-    """Gaussian perturbation ``x' = x + sigma_x * eps`` of the normalized internal state.
+    """Gaussian perturbation ``x' = x + sigma_x * eps`` of the normalized internal state (or, with target
+    ``"action"``, of the normalized action the model integrates).
 
     Args:
-        sigma_x: Standard deviation in normalized state units (scalar or per dimension). Must be >= 0.
+        sigma_x: Standard deviation in normalized state units (action units for target ``"action"``; scalar or per
+            dimension). Must be >= 0.
         mode: One of :data:`NOISE_MODES`.
         target: One of :data:`NOISE_TARGETS`.
         generator: Torch random generator, for reproducibility.
@@ -69,7 +75,7 @@ class StateNoiseInjection:
         return StateNoiseInjection(self.sigma_x, self.mode, self.target, generator)
 
     def __call__(self, x: torch.Tensor, step: int) -> torch.Tensor:
-        """Returns the perturbed state for step ``step`` of the window."""
+        """Returns the perturbed state (the perturbed action, for target ``"action"``) for step ``step`` of the window."""
         if self.mode == "initial" and step > 0:
             return x
         eps = torch.randn(x.shape, generator=self.generator, dtype=x.dtype, device=x.device)

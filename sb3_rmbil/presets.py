@@ -116,7 +116,8 @@ class RMBILConfig:
         controller_tol: ``epsilon`` of phase 2.
         robust_tol: ``epsilon_r`` of phase 3.
         generator_tol: Tolerance of the CVAE loss.
-        sigma_x: Noise standard deviation on the normalized internal state in phase 3; 0 gives MBIL.
+        sigma_x: Noise standard deviation on the normalized internal state in phase 3 (on the normalized action with
+            ``noise_target="action"``); 0 gives MBIL.
         noise_mode: Where the noise is drawn (see ``sb3_rmbil.noise_injection.NOISE_MODES``).
         noise_target: What the noise perturbs (see ``sb3_rmbil.noise_injection.NOISE_TARGETS``).
         gain: ``K_n`` used in training (and the policy's default gain at inference).

@@ -363,12 +363,16 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
         """Phase 3: refines ``pi_phi`` with noise ``sigma_x`` on the internal state (Algorithm 1, lines 13-17).
 
         With ``sigma_x = 0`` the phase is skipped: that is MBIL. A goal-conditioned model's goal dimensions are not
-        perturbed.
+        perturbed. With ``noise_target="action"`` the noise is on the normalized action the model integrates.
         """
         cfg = self.config
         self._require_data()
         n_epochs = 0 if cfg.sigma_x == 0 else (cfg.robust_epochs if n_epochs is None else n_epochs)
-        sigma = goal_exempt(cfg.sigma_x, self.observation_space.shape[0], self.dynamics.static_dims, self.device)
+        sigma = (
+            cfg.sigma_x
+            if cfg.noise_target == "action"
+            else goal_exempt(cfg.sigma_x, self.observation_space.shape[0], self.dynamics.static_dims, self.device)
+        )
         noise = StateNoiseInjection(sigma, cfg.noise_mode, cfg.noise_target, generator=self._torch_gen)
         with frozen([self.dynamics]):
             return self._run(self._controller_phase("robust", n_epochs, cfg.robust_tol, noise), progress_bar)

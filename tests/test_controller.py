@@ -46,6 +46,14 @@ def test_closed_loop_rollout_shapes_bounds_and_noise_targets() -> None:
     noise = StateNoiseInjection(1.0, "initial", "state", generator=torch.Generator().manual_seed(0))
     moved_states, moved_actions = closed_loop_rollout(dyn, ctrl, x0, refs, 0.5, 0.1, noise=noise)
     assert not torch.allclose(moved_states[:, 0], dyn.step(x0, moved_actions[:, 0], 0.1))
+    # Action noise: the controller acts on the clean state, and the model integrates the perturbed, clamped action.
+    gen = torch.Generator().manual_seed(0)
+    noise = StateNoiseInjection(1.0, "initial", "action", generator=gen)
+    pushed_states, pushed_actions = closed_loop_rollout(dyn, ctrl, x0, refs, 0.5, 0.1, noise=noise, action_bounds=bounds)
+    torch.testing.assert_close(pushed_actions[:, 0], actions[:, 0])
+    applied = torch.clamp(actions[:, 0] + torch.randn(actions[:, 0].shape, generator=gen.manual_seed(0)), -0.1, 0.1)
+    assert not torch.allclose(applied, actions[:, 0])
+    torch.testing.assert_close(pushed_states[:, 0], dyn.step(x0, applied, 0.1))
 
 
 def test_nu_is_linear_in_the_gain() -> None:
