@@ -98,6 +98,12 @@ def test_noise_injection_does_not_perturb_the_goal(fetch_model: RMBIL, monkeypat
     model.train_robust(1, progress_bar=False)
     moved = torch.stack(moves).amax(dim=0)
     assert torch.all(moved[:10] > 0.1) and torch.all(moved[10:] == 0)
+    # With noise on the action the goal is untouched too: the noise has the action's shape and moves every entry.
+    moves.clear()
+    model = fetch_model.with_settings(sigma_x=0.5, noise_target="action")
+    model.train_robust(1, progress_bar=False)
+    moved = torch.stack(moves).amax(dim=0)
+    assert moved.shape == (model.action_space.shape[0],) and torch.all(moved > 0.1)
 
 
 def test_generator_noise_does_not_perturb_the_goal(fetch_model: RMBIL, monkeypatch) -> None:
