@@ -110,8 +110,8 @@ def closed_loop_rollout(
     """
     x = x0
     states, actions = [], []
+    on_action = noise is not None and noise.target == "action"
     for k in range(references.shape[1]):
-        on_action = noise is not None and noise.target == "action"
         seen = x if noise is None or on_action else noise(x, k)
         if noise is not None and noise.target == "state":
             x = seen

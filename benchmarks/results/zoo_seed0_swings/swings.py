@@ -63,7 +63,7 @@ for label, mask in [
     ("level (within 25)", np.abs(diff) <= 25),
     ("lose 100-150", (diff < -100) & (diff > -150)),
     ("lose more than 150", diff <= -150),
-    ("other", (np.abs(diff) > 25) & ((diff <= -150) | (diff >= -100)) & (diff > -150)),
+    ("other", (np.abs(diff) > 25) & (diff >= -100)),
 ]:
     summary[label] = dict(
         episodes=int(mask.sum()),
