@@ -9,7 +9,7 @@ NDI law ``u_ndi = G^-1(x) (nu - a(x))`` of Eq. (6) on the states seen in the dem
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 from torch import nn
@@ -80,11 +80,12 @@ def closed_loop_rollout(
     dynamics: ActuatedNeuralODE,
     controller: NDIController,
     x0: torch.Tensor,
-    references: torch.Tensor,
+    references: torch.Tensor | Callable[[torch.Tensor], torch.Tensor],
     gain: torch.Tensor | float,
     dt: float,
     noise: StateNoiseInjection | None = None,
     action_bounds: tuple[torch.Tensor, torch.Tensor] | None = None,
+    steps: int | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Closed-loop tracking through the dynamics (Fig. 1-(c)): the prediction behind ``L_phi(tau)`` and ``L'_phi(tau)``.
 
@@ -92,30 +93,43 @@ def closed_loop_rollout(
     interval from ``x_k`` under ``u_k``. With noise injection (Prop. 3.2) the controller sees ``x'_k ~ N(x_k, sigma_x)``
     instead, and the dynamics integrates from ``x'_k`` (target ``"state"``) or from ``x_k`` (target ``"observation"``).
     With target ``"action"`` the controller sees ``x_k`` and the dynamics integrates ``u'_k ~ N(u_k, sigma_x)``, clamped
-    to the bounds; the returned actions are the controller's own ``u_k``.
+    to the bounds; the returned actions are the controller's own ``u_k``. With a function as ``references`` the
+    reference of step ``k`` is proposed from the state the controller sees, as the deployed policy's generator does.
 
     Args:
         dynamics: The (frozen) Neural ODE.
         controller: The tracking controller.
         x0: Initial states, ``(batch, state_dim)``.
-        references: Reference states ``x_r[1..tau]``, ``(batch, tau, state_dim)``.
+        references: Reference states ``x_r[1..tau]``, ``(batch, tau, state_dim)``, or a function from the seen states
+            ``(batch, state_dim)`` to the next references (then ``steps`` is the horizon).
         gain: The gain ``K_n`` (scalar or per-dimension).
         dt: Sample period.
         noise: Noise injection, or None.
         action_bounds: Normalized ``(low, high)`` to clamp the actions to, as the real actuators would, or None.
+        steps: The horizon ``tau`` with a function as ``references``; None with a tensor (its length).
 
     Returns:
         ``(states, actions)``: predicted states ``x_hat[1..tau]`` of shape ``(batch, tau, state_dim)`` and the actions,
         ``(batch, tau, action_dim)``.
+
+    Raises:
+        ValueError: For a function as ``references`` without ``steps``, or a tensor with ``steps``.
     """
+    propose = references if callable(references) else None
+    if (propose is None) != (steps is None):
+        raise ValueError(
+            "closed_loop_rollout takes either a tensor of references (its length is the horizon) or a function that "
+            "proposes them with steps=<horizon>, not both or neither."
+        )
     x = x0
     states, actions = [], []
     on_action = noise is not None and noise.target == "action"
-    for k in range(references.shape[1]):
+    for k in range(references.shape[1] if propose is None else steps):
         seen = x if noise is None or on_action else noise(x, k)
         if noise is not None and noise.target == "state":
             x = seen
-        u = clamp_actions(controller.track(seen, references[:, k], gain), action_bounds)
+        x_ref = references[:, k] if propose is None else propose(seen)
+        u = clamp_actions(controller.track(seen, x_ref, gain), action_bounds)
         x = dynamics.step(x, clamp_actions(noise(u, k), action_bounds) if on_action else u, dt)
         states.append(x)
         actions.append(u)

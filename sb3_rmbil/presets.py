@@ -135,6 +135,15 @@ class RMBILConfig:
             controller frozen: the deployed policy's actions on the expert's states are pulled toward the expert's,
             as BC's are, while the policy keeps its reference-and-tracking structure. Beyond the paper; 0 turns it
             off.
+        generator_closed_loop_epochs: Epochs of a closed-loop refinement of the generator after its own phase: the
+            deployed policy (the deterministic reference, the frozen controller at its training gain, clamped
+            actions) is rolled out ``controller_horizon`` steps through the frozen Neural ODE from demonstrated
+            states perturbed by ``generator_closed_loop_sigma``, and its state error to the demonstrated window is
+            added to the generator's own loss. The references then lead back onto the demonstrations, as the
+            controller's noise injection does for tracking. Beyond the paper; 0 (the paper) skips it.
+        generator_closed_loop_sigma: Standard deviation of the perturbation of each window's first state in that
+            refinement (normalized units; a goal model's goal dimensions are not perturbed).
+        generator_closed_loop_lr: Learning rate of that refinement (it starts from the trained generator).
         generator_members: CVAEs trained together on the same batches, each from its own initial weights with its
             own loss; the policy tracks the mean of their references (:class:`~sb3_rmbil.generator.CVAEEnsemble`).
             Beyond the paper: one CVAE's training noise alone can make or break a fit. 1 (the paper) trains one.
@@ -203,6 +212,9 @@ class RMBILConfig:
     dynamics_weight_decay: float = 0.0
     generator_weight_decay: float = 0.0
     generator_action_consistency: float = 0.0
+    generator_closed_loop_epochs: int = 0
+    generator_closed_loop_sigma: float = 0.2
+    generator_closed_loop_lr: float = 1e-4
     generator_members: int = 1
     dynamics_members: int = 1
     horizon_curriculum: int = 0
@@ -258,12 +270,14 @@ class RMBILConfig:
 #: Bounds of the numeric fields: ``(names, lower bound, strict)``; None (where allowed) is not checked.
 _RANGES: tuple[tuple[tuple[str, ...], float, bool], ...] = (
     (("dynamics_lr", "controller_lr", "generator_lr", "rtol", "atol", "max_grad_norm"), 0, True),
+    (("generator_closed_loop_lr",), 0, True),
     (("horizon", "controller_horizon", "batch_size", "latent_dim", "substeps", "lr_decay_every"), 1, False),
     (("windows_per_epoch", "generator_members", "dynamics_members"), 1, False),
     (("dynamics_epochs", "controller_epochs", "robust_epochs", "generator_epochs", "horizon_curriculum"), 0, False),
     (("dynamics_tol", "controller_tol", "robust_tol", "generator_tol", "kl_weight"), 0, False),
     (("action_consistency", "generator_noise", "dynamics_weight_decay", "patience", "min_improvement"), 0, False),
-    (("generator_weight_decay", "generator_action_consistency"), 0, False),
+    (("generator_weight_decay", "generator_action_consistency", "generator_closed_loop_epochs"), 0, False),
+    (("generator_closed_loop_sigma",), 0, False),
 )
 
 #: What a value of each annotated type must be, for messages, with an example.

@@ -11,6 +11,9 @@ The trainer learns from expert state-action trajectories alone, with no interact
    (``sb3_rmbil.noise_injection``, Prop. 3.2). ``sigma_x = 0`` gives MBIL.
 4. **CVAE generator**: proposes the next reference state (``sb3_rmbil.generator``, Eq. (20)); beyond the paper,
    ``generator_kind="reachable"`` proposes the Neural ODE's next state under a learned action instead.
+5. Beyond the paper, a **closed-loop refinement of the generator** (``generator_closed_loop_epochs``; off by default):
+   the deployed policy rolled out through the frozen model from perturbed demonstrated states
+   (``sb3_rmbil.generator_training``).
 
 Its :attr:`RMBIL.policy` is an SB3 policy running decoder + controller only (``sb3_rmbil.policies``).
 """
@@ -30,7 +33,7 @@ from imitation.util import logger as imit_logger
 from stable_baselines3.common.utils import get_device
 
 from sb3_rmbil import goals
-from sb3_rmbil.controller import NDIController, clamp_actions, closed_loop_rollout, implied_action_mse
+from sb3_rmbil.controller import NDIController, closed_loop_rollout, implied_action_mse
 from sb3_rmbil.dataset import (
     WindowDataset,
     action_excitation,
@@ -42,6 +45,7 @@ from sb3_rmbil.dataset import (
 )
 from sb3_rmbil.dynamics import ActuatedNeuralODE
 from sb3_rmbil.generator import Generator, make_generator, set_statistics
+from sb3_rmbil.generator_training import GeneratorTrainingMixin
 from sb3_rmbil.model_file import ModelFileMixin
 from sb3_rmbil.noise_injection import StateNoiseInjection, goal_exempt
 from sb3_rmbil.normalization import Normalizer
@@ -51,7 +55,7 @@ from sb3_rmbil.reuse import ReuseMixin
 from sb3_rmbil.training import Phase, PhaseResult, PhaseRunner, frozen, heldout_loss, quiet_logger
 
 
-class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.Transitions]):
+class RMBIL(GeneratorTrainingMixin, ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.Transitions]):
     """Robust Model-Based Imitation Learning from state-action demonstrations, with the API of ``imitation``'s BC.
 
     Example:
@@ -377,56 +381,6 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
         with frozen([self.dynamics]):
             return self._run(self._controller_phase("robust", n_epochs, cfg.robust_tol, noise), progress_bar)
 
-    def train_generator(self, n_epochs: int | None = None, progress_bar: bool = True) -> PhaseResult:
-        """Trains the generator on consecutive state pairs: the CVAE with the loss of Eq. (20), or the reachable
-        generator (``generator_kind="reachable"``) on the next states through the frozen Neural ODE and the
-        demonstrated actions; with ``generator_members > 1`` every member on the same batches, each with its own loss
-        (:meth:`~sb3_rmbil.generator.CVAEEnsemble.loss`)."""
-        data, cfg = self._require_data(), self.config
-
-        def reference_error(batch: torch.Tensor, _: torch.Generator) -> torch.Tensor:
-            ref = self.generator.reference(self._val.states[batch], deterministic=True)
-            return torch.mean((ref - self._val.states[batch + 1]) ** 2)
-
-        noise_scale = goal_exempt(cfg.generator_noise, self.observation_space.shape[0], self.dynamics.static_dims, self.device)
-        bounds = self.normalized_action_bounds()
-
-        def loss_fn(batch: torch.Tensor) -> torch.Tensor:
-            condition = data.states[batch]
-            if cfg.generator_noise > 0:
-                condition = condition + noise_scale * torch.randn(
-                    condition.shape, generator=self._torch_gen, device=self.device
-                )
-            loss, _, _ = self.generator.loss(data.states[batch + 1], condition, cfg.kl_weight, data.actions[batch])
-            if cfg.generator_action_consistency > 0:
-                loss = loss + cfg.generator_action_consistency * self._policy_action_mse(batch, bounds)
-            return loss
-
-        phase = Phase(
-            "generator",
-            self.generator,
-            cfg.generator_lr,
-            cfg.generator_epochs if n_epochs is None else n_epochs,
-            cfg.generator_tol,
-            data.pairs,
-            loss_fn,
-            diagnostics=self._generator_diagnostics,
-            weight_decay=cfg.generator_weight_decay,
-            validation=heldout_loss(self._val and self._val.pairs, reference_error, cfg.batch_size),
-        )
-        with frozen([self.controller, self.dynamics]):  # the reachable generator steps the model
-            return self._run(phase, progress_bar)
-
-    def _policy_action_mse(self, batch: torch.Tensor, bounds: tuple[torch.Tensor, torch.Tensor] | None) -> torch.Tensor:
-        """Mean squared error (normalized units) of the deployed policy's actions on the expert's states ``batch``
-        against the expert's: the controller at its training gain tracking the deterministic reference, clamped to
-        the normalized actuator ``bounds`` (:meth:`normalized_action_bounds`) as the policy is
-        (``generator_action_consistency``)."""
-        data = self._require_data()
-        x = data.states[batch]
-        u = self.controller.track(x, self.generator.reference(x, deterministic=True), self.config.gain)
-        return torch.mean((clamp_actions(u, bounds) - data.actions[batch]) ** 2)
-
     @property
     def _tol_scale(self) -> float:
         """What a state-error tolerance is multiplied by: 1, or with ``tol_unit="step"`` the mean variance of one
@@ -448,14 +402,6 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
         mse = implied_action_mse(self.controller, states[:, 0], states[:, 1], actions[:, 0], self.config.gain)
         return {"rmbil/implied_action_mse": mse.item()}
 
-    @torch.no_grad()
-    def _generator_diagnostics(self) -> dict[str, float]:
-        """Error of the deterministic reference (``z = 0``) against the demonstrated next state."""
-        data = self._require_data()
-        idx = data.pairs[self._diagnostic_batch() % len(data.pairs)]
-        ref = self.generator.reference(data.states[idx], deterministic=True)
-        return {"rmbil/reference_mse": torch.mean((ref - data.states[idx + 1]) ** 2).item()}
-
     def train(
         self,
         *,
@@ -463,15 +409,18 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
         controller_epochs: int | None = None,
         robust_epochs: int | None = None,
         generator_epochs: int | None = None,
+        generator_closed_loop_epochs: int | None = None,
         progress_bar: bool = True,
     ) -> list[PhaseResult]:
-        """Runs Algorithm 1 (dynamics, controller, robust refinement) and fits the generator.
+        """Runs Algorithm 1 (dynamics, controller, robust refinement), fits the generator and refines it in closed
+        loop (skipped with ``generator_closed_loop_epochs=0``).
 
         Args:
             dynamics_epochs: Epoch cap of phase 1; the config's when None.
             controller_epochs: Epoch cap of phase 2; the config's when None.
             robust_epochs: Epoch cap of phase 3; the config's when None.
             generator_epochs: Epoch cap of the CVAE; the config's when None.
+            generator_closed_loop_epochs: Epochs of the generator's closed-loop refinement; the config's when None.
             progress_bar: Show one progress bar per phase.
 
         Returns:
@@ -482,6 +431,7 @@ class RMBIL(ModelFileMixin, ReuseMixin, algo_base.DemonstrationAlgorithm[types.T
             self.train_controller(controller_epochs, progress_bar),
             self.train_robust(robust_epochs, progress_bar),
             self.train_generator(generator_epochs, progress_bar),
+            self.train_generator_closed_loop(generator_closed_loop_epochs, progress_bar),
         ]
 
     def learn(self, progress_bar: bool = True, **epochs: int | None) -> RMBIL:

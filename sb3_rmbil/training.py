@@ -49,7 +49,7 @@ class PhaseResult:
     """What one training phase did.
 
     Attributes:
-        phase: ``"dynamics"``, ``"controller"``, ``"robust"`` or ``"generator"``.
+        phase: ``"dynamics"``, ``"controller"``, ``"robust"``, ``"generator"`` or ``"generator_closed_loop"``.
         epochs: Epochs completed.
         loss: Epoch-mean loss of the last good epoch (``nan`` if none).
         status: ``"converged"`` (loss below tolerance), ``"plateau"`` (the held-out loss stopped improving for

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from sb3_rmbil.controller import NDIController, closed_loop_rollout
@@ -54,6 +55,25 @@ def test_closed_loop_rollout_shapes_bounds_and_noise_targets() -> None:
     applied = torch.clamp(actions[:, 0] + torch.randn(actions[:, 0].shape, generator=gen.manual_seed(0)), -0.1, 0.1)
     assert not torch.allclose(applied, actions[:, 0])
     torch.testing.assert_close(pushed_states[:, 0], dyn.step(x0, applied, 0.1))
+
+
+def test_closed_loop_rollout_proposes_references_from_the_seen_state_with_a_function() -> None:
+    torch.manual_seed(0)
+    dyn, ctrl = ActuatedNeuralODE(3, 2, hidden=(8,)), NDIController(3, 2, hidden=(8,))
+    x0, refs = torch.randn(4, 3), torch.randn(4, 5, 3)
+    queue = list(refs.unbind(1))
+    expected = closed_loop_rollout(dyn, ctrl, x0, refs, 0.5, 0.1)
+    torch.testing.assert_close(closed_loop_rollout(dyn, ctrl, x0, lambda _: queue.pop(0), 0.5, 0.1, steps=5), expected)
+    # The function is called on what the controller sees: the perturbed state with observation noise.
+    seen = []
+    noise = StateNoiseInjection(1.0, "initial", "observation", generator=torch.Generator().manual_seed(0))
+    closed_loop_rollout(dyn, ctrl, x0, lambda x: seen.append(x) or x, 0.5, 0.1, noise=noise, steps=2)
+    perturbed = x0 + torch.randn(x0.shape, generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(seen[0], perturbed)
+    with pytest.raises(ValueError, match="steps"):
+        closed_loop_rollout(dyn, ctrl, x0, lambda x: x, 0.5, 0.1)
+    with pytest.raises(ValueError, match="steps"):
+        closed_loop_rollout(dyn, ctrl, x0, refs, 0.5, 0.1, steps=5)
 
 
 def test_nu_is_linear_in_the_gain() -> None:

@@ -3,13 +3,18 @@ decay, action consistency, members, the reachable generator), ensembles of Neura
 
 from __future__ import annotations
 
+import copy
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
 from imitation.data import types
 
 from sb3_rmbil import RMBIL
+from sb3_rmbil.controller import closed_loop_rollout
 from sb3_rmbil.generator import ReachableGenerator
+from sb3_rmbil.noise_injection import StateNoiseInjection
 from tests import input_affine
 from tests.harness_settings import FAST
 
@@ -98,6 +103,49 @@ def test_generator_action_consistency_pulls_the_policy_toward_the_expert_actions
     assert errors[10.0] < 0.7 * errors[0.0]
     with pytest.raises(ValueError, match="generator_action_consistency"):
         RMBIL(demos, **{**FAST, "generator_action_consistency": -1.0})
+
+
+def _perturbed_rollout_error(model: RMBIL, sigma: float) -> float:
+    """State error of the deployed policy, rolled out through the model from perturbed demonstrated states."""
+    windows, tau = model._ctrl_data, model.config.controller_tau
+    states, _ = windows.windows(windows.starts, tau)
+    noise = StateNoiseInjection(sigma, "initial", "state", generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        pred, _ = closed_loop_rollout(
+            model.dynamics,
+            model.controller,
+            states[:, 0],
+            lambda x: model.generator.reference(x, deterministic=True),
+            model.config.gain,
+            model.sample_period,
+            noise=noise,
+            action_bounds=model.normalized_action_bounds(),
+            steps=tau,
+        )
+    return float(torch.mean((pred - states[:, 1:]) ** 2))
+
+
+def test_generator_closed_loop_refinement_trains_the_generator_on_the_policys_rollouts(demos, monkeypatch) -> None:
+    settings = {**FAST, "generator_closed_loop_lr": 3e-2}
+    model = RMBIL(demos, rng=np.random.default_rng(3), **settings).learn(progress_bar=False)
+    assert model.history[-1].phase == "generator_closed_loop" and model.history[-1].status == "skipped"  # the default
+    # The rollout term alone (on this tiny fit the CVAE's own loss dominates the sum).
+    monkeypatch.setattr(model, "_generator_loss", lambda batch: torch.zeros(()))
+    model.config = dataclasses.replace(model.config, generator_closed_loop_sigma=0.0)
+    perturbed = copy.deepcopy(model)
+    perturbed.config = dataclasses.replace(model.config, generator_closed_loop_sigma=0.3)
+    clean_loss = copy.deepcopy(model).train_generator_closed_loop(1, progress_bar=False).loss
+    assert perturbed.train_generator_closed_loop(1, progress_bar=False).loss > 5 * clean_loss  # first states perturbed
+    frozen = [p.clone() for p in (*model.controller.parameters(), *model.dynamics.parameters())]
+    before = _perturbed_rollout_error(model, 0.0)
+    result = model.train_generator_closed_loop(30, progress_bar=False)
+    assert result.epochs == 30 and _perturbed_rollout_error(model, 0.0) < 0.7 * before  # measured: 0.50x (halved)
+    unchanged = (*model.controller.parameters(), *model.dynamics.parameters())
+    assert all(torch.equal(a, b) for a, b in zip(frozen, unchanged, strict=True))
+    with pytest.raises(ValueError, match="generator_closed_loop_sigma"):
+        RMBIL(demos, **{**FAST, "generator_closed_loop_sigma": -0.1})
+    with pytest.raises(ValueError, match="generator_closed_loop_lr"):
+        RMBIL(demos, **{**FAST, "generator_closed_loop_lr": 0.0})
 
 
 def test_generator_members_train_an_ensemble_of_cvaes_that_save_and_load(demos, tmp_path) -> None:
