@@ -141,10 +141,11 @@ def warn_if_unidentifiable(excitation: float, stacklevel: int = 2) -> None:
         return
     warnings.warn(
         f"Only {excitation:.2%} of the demonstrated actions' variance is not explained by their states: the actions "
-        "are almost a function of the state, so the Neural ODE cannot tell what an action does. The policy then rests "
-        "on its action terms (action_consistency, generator_action_consistency; keep them above 0), not on tracking "
-        "through the model. Demonstrations with exploration noise (the expert's stochastic actions) make the action's "
-        "effect identifiable.",
+        "are almost a function of the state, so the data do not say what an action does: the Neural ODE learns it only "
+        "by interpolating between states, and nothing checks that it did. The policy then rests on its action terms "
+        "(action_consistency, generator_action_consistency; keep them above 0), not on tracking through the model. "
+        "Demonstrations with exploration noise (the expert's stochastic actions) make the action's effect "
+        "identifiable.",
         UnidentifiableActionWarning,
         stacklevel=stacklevel + 1,
     )
