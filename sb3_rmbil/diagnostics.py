@@ -29,7 +29,7 @@ import numpy as np
 import torch
 from imitation.data import types
 
-from sb3_rmbil.controller import clamp_actions, implied_action_mse
+from sb3_rmbil.controller import closed_loop_rollout, implied_action_mse
 from sb3_rmbil.dataset import validate_demonstrations
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -205,15 +205,17 @@ def model_rollout(
         [norm(torch.as_tensor(np.asarray(t.obs, np.float32), device=model.device)) for t in (support or trajectories)]
     )
     x = torch.stack([s[0] for s in states[:max_starts]])
-    bounds = model.normalized_action_bounds()
     gain = torch.as_tensor(np.asarray(model.policy.gain, np.float32), device=model.device)
-    path = []
-    for _ in range(steps):
-        u = model.controller.track(x, model.generator.reference(x, deterministic=True), gain)
-        u = clamp_actions(u, bounds)
-        x = model.dynamics.step(x, u, model.sample_period)
-        path.append(x)
-    rollout = torch.stack(path, dim=1)  # (starts, steps, state_dim)
+    rollout, _ = closed_loop_rollout(  # (starts, steps, state_dim)
+        model.dynamics,
+        model.controller,
+        x,
+        lambda seen: model.generator.reference(seen, deterministic=True),
+        gain,
+        model.sample_period,
+        action_bounds=model.normalized_action_bounds(),
+        steps=steps,
+    )
     distance = torch.cdist(rollout.reshape(-1, rollout.shape[-1]), cloud).min(dim=1).values.reshape(rollout.shape[:2])
     off = distance > 1.0
     first_off = torch.where(off.any(dim=1), off.float().argmax(dim=1), torch.full_like(off[:, 0], steps, dtype=torch.long))
