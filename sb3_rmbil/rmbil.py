@@ -412,8 +412,8 @@ class RMBIL(GeneratorTrainingMixin, ModelFileMixin, ReuseMixin, algo_base.Demons
         generator_closed_loop_epochs: int | None = None,
         progress_bar: bool = True,
     ) -> list[PhaseResult]:
-        """Runs Algorithm 1 (dynamics, controller, robust refinement), fits the generator and refines it in closed
-        loop (skipped with ``generator_closed_loop_epochs=0``).
+        """Runs Algorithm 1 (dynamics, controller, robust refinement), fits the generator and, with
+        ``generator_closed_loop_epochs > 0``, refines it in closed loop (a fifth :class:`PhaseResult`; none at 0).
 
         Args:
             dynamics_epochs: Epoch cap of phase 1; the config's when None.
@@ -426,13 +426,18 @@ class RMBIL(GeneratorTrainingMixin, ModelFileMixin, ReuseMixin, algo_base.Demons
         Returns:
             One :class:`PhaseResult` per phase.
         """
-        return [
+        results = [
             self.train_dynamics(dynamics_epochs, progress_bar),
             self.train_controller(controller_epochs, progress_bar),
             self.train_robust(robust_epochs, progress_bar),
             self.train_generator(generator_epochs, progress_bar),
-            self.train_generator_closed_loop(generator_closed_loop_epochs, progress_bar),
         ]
+        refine = (
+            self.config.generator_closed_loop_epochs if generator_closed_loop_epochs is None else generator_closed_loop_epochs
+        )
+        if refine > 0:  # an optional step: a fit without it records the paper's four phases, as before it existed
+            results.append(self.train_generator_closed_loop(refine, progress_bar))
+        return results
 
     def learn(self, progress_bar: bool = True, **epochs: int | None) -> RMBIL:
         """SB3-style alias of :meth:`train` that returns self, so ``RMBIL(demos).learn()`` works."""

@@ -141,7 +141,7 @@ def test_checkpoint_dir_saves_each_member_and_resumes(tmp_path, demos, spaces) -
     resumed.learn(progress_bar=False, checkpoint_dir=tmp_path)
     # Member 0 was loaded, with the phases it ran when trained; member 1 was trained again.
     phases = [[dataclasses.asdict(r) for r in m.history] for m in (first.members[0], resumed.members[0])]
-    assert json.dumps(phases[0]) == json.dumps(phases[1]) and len(resumed.members[1].history) == 5
+    assert json.dumps(phases[0]) == json.dumps(phases[1]) and len(resumed.members[1].history) == 4
     assert resumed.resumed == [0]
     obs = _obs(demos)
     np.testing.assert_array_equal(

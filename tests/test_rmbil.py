@@ -47,8 +47,7 @@ def test_learn_returns_self_and_policy_is_sb3(demos) -> None:
     model = RMBIL(demos, rng=np.random.default_rng(0), **FAST)
     assert model.learn(progress_bar=False) is model
     assert isinstance(model.policy, BasePolicy)
-    phases = ["dynamics", "controller", "robust", "generator", "generator_closed_loop"]
-    assert [r.phase for r in model.history] == phases
+    assert [r.phase for r in model.history] == ["dynamics", "controller", "robust", "generator"]
 
 
 def test_spaces_are_inferred_from_the_demonstrations(demos) -> None:
@@ -121,7 +120,7 @@ def test_save_load_round_trip_is_exact(fitted, tmp_path) -> None:
     )
     assert loaded.policy.gain == 1.0 and loaded.config == fitted.config
     # The phases' results (what they did and cost) come back too; NaN losses compare equal through JSON.
-    assert len(loaded.history) == 5 and _phases(loaded) == _phases(fitted)
+    assert len(loaded.history) == 4 and _phases(loaded) == _phases(fitted)
     for name in ("dynamics", "controller", "generator", "obs_normalizer"):
         for (k, v), (_, w) in zip(
             getattr(fitted, name).state_dict().items(), getattr(loaded, name).state_dict().items(), strict=True

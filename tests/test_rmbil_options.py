@@ -126,9 +126,10 @@ def _perturbed_rollout_error(model: RMBIL, sigma: float) -> float:
 
 
 def test_generator_closed_loop_refinement_trains_the_generator_on_the_policys_rollouts(demos, monkeypatch) -> None:
-    settings = {**FAST, "generator_closed_loop_lr": 3e-2}
-    model = RMBIL(demos, rng=np.random.default_rng(3), **settings).learn(progress_bar=False)
-    assert model.history[-1].phase == "generator_closed_loop" and model.history[-1].status == "skipped"  # the default
+    refined = RMBIL(demos, rng=np.random.default_rng(3), **{**FAST, "generator_closed_loop_epochs": 2})
+    assert [r.phase for r in refined.learn(progress_bar=False).history][-2:] == ["generator", "generator_closed_loop"]
+    model = RMBIL(demos, rng=np.random.default_rng(3), **{**FAST, "generator_closed_loop_lr": 3e-2})
+    assert model.learn(progress_bar=False).history[-1].phase == "generator"  # the default (0 epochs) does not run it
     # The rollout term alone (on this tiny fit the CVAE's own loss dominates the sum).
     monkeypatch.setattr(model, "_generator_loss", lambda batch: torch.zeros(()))
     model.config = dataclasses.replace(model.config, generator_closed_loop_sigma=0.0)
