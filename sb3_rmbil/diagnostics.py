@@ -210,7 +210,7 @@ def model_rollout(
         model.dynamics,
         model.controller,
         x,
-        lambda seen: model.generator.reference(seen, deterministic=True),
+        model.generator.reference,  # deterministic (z = 0) by default
         gain,
         model.sample_period,
         action_bounds=model.normalized_action_bounds(),

@@ -11,6 +11,8 @@ hold the top (``docs/results.md``, "The reference near upright").
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 
 from sb3_rmbil.controller import clamp_actions, closed_loop_rollout
@@ -39,7 +41,7 @@ class GeneratorTrainingMixin:
             cfg.generator_epochs if n_epochs is None else n_epochs,
             cfg.generator_tol,
             data.pairs,
-            self._generator_loss,
+            self._generator_loss_fn(),
             diagnostics=self._generator_diagnostics,
             weight_decay=cfg.generator_weight_decay,
             validation=heldout_loss(self._val and self._val.pairs, reference_error, cfg.batch_size),
@@ -47,19 +49,25 @@ class GeneratorTrainingMixin:
         with frozen([self.controller, self.dynamics]):  # the reachable generator steps the model
             return self._run(phase, progress_bar)
 
-    def _generator_loss(self, batch: torch.Tensor) -> torch.Tensor:
-        """The generator's loss on the training pairs ``batch``: its own (Eq. (20) for the CVAE), on a condition
-        perturbed by ``generator_noise``, plus the ``generator_action_consistency`` term."""
+    def _generator_loss_fn(self) -> Callable[[torch.Tensor], torch.Tensor]:
+        """The generator's loss of a batch of training pairs: its own (Eq. (20) for the CVAE), on a condition
+        perturbed by ``generator_noise``, plus the ``generator_action_consistency`` term; what does not change
+        between batches (the noise scale, the action bounds) is computed once, here."""
         data, cfg = self._require_data(), self.config
-        condition = data.states[batch]
-        if cfg.generator_noise > 0:
-            scale = goal_exempt(cfg.generator_noise, condition.shape[-1], self.dynamics.static_dims, self.device)
-            condition = condition + scale * torch.randn(condition.shape, generator=self._torch_gen, device=self.device)
-        loss, _, _ = self.generator.loss(data.states[batch + 1], condition, cfg.kl_weight, data.actions[batch])
-        if cfg.generator_action_consistency > 0:
-            bounds = self.normalized_action_bounds()
-            loss = loss + cfg.generator_action_consistency * self._policy_action_mse(batch, bounds)
-        return loss
+        noise_scale = goal_exempt(cfg.generator_noise, self.observation_space.shape[0], self.dynamics.static_dims, self.device)
+        bounds = self.normalized_action_bounds()
+
+        def loss_fn(batch: torch.Tensor) -> torch.Tensor:
+            condition = data.states[batch]
+            if cfg.generator_noise > 0:
+                noise = torch.randn(condition.shape, generator=self._torch_gen, device=self.device)
+                condition = condition + noise_scale * noise
+            loss, _, _ = self.generator.loss(data.states[batch + 1], condition, cfg.kl_weight, data.actions[batch])
+            if cfg.generator_action_consistency > 0:
+                loss = loss + cfg.generator_action_consistency * self._policy_action_mse(batch, bounds)
+            return loss
+
+        return loss_fn
 
     def train_generator_closed_loop(self, n_epochs: int | None = None, progress_bar: bool = True) -> PhaseResult:
         """Refines the trained generator in closed loop (beyond the paper; ``generator_closed_loop_epochs``, 0 skips
@@ -67,13 +75,14 @@ class GeneratorTrainingMixin:
         controller from demonstrated states perturbed by ``generator_closed_loop_sigma``, and its state error to the
         demonstrated window is added to the generator's own loss. The references learn to lead back onto the
         demonstrations, where the CVAE alone proposes only the next demonstrated step of the states it saw."""
-        cfg, windows = self.config, self._ctrl_data
         self._require_data()
+        cfg, windows = self.config, self._ctrl_data
         n_epochs = cfg.generator_closed_loop_epochs if n_epochs is None else n_epochs
         sigma = goal_exempt(
             cfg.generator_closed_loop_sigma, self.observation_space.shape[0], self.dynamics.static_dims, self.device
         )
         start_noise = StateNoiseInjection(sigma, "initial", "state", generator=self._torch_gen)
+        bounds, generator_loss = self.normalized_action_bounds(), self._generator_loss_fn()
 
         def loss_fn(batch: torch.Tensor) -> torch.Tensor:
             states, _ = windows.windows(batch, cfg.controller_tau)
@@ -81,14 +90,14 @@ class GeneratorTrainingMixin:
                 self.dynamics,
                 self.controller,
                 states[:, 0],
-                lambda x: self.generator.reference(x, deterministic=True),
+                self.generator.reference,  # deterministic (z = 0) by default, as the policy tracks it
                 cfg.gain,
                 self.sample_period,
                 noise=start_noise,
-                action_bounds=self.normalized_action_bounds(),
+                action_bounds=bounds,
                 steps=cfg.controller_tau,
             )
-            return torch.mean((pred - states[:, 1:]) ** 2) + self._generator_loss(batch)  # a window start is a pair
+            return torch.mean((pred - states[:, 1:]) ** 2) + generator_loss(batch)  # a window start is a pair
 
         phase = Phase(
             "generator_closed_loop",

@@ -131,7 +131,7 @@ def test_generator_closed_loop_refinement_trains_the_generator_on_the_policys_ro
     model = RMBIL(demos, rng=np.random.default_rng(3), **{**FAST, "generator_closed_loop_lr": 3e-2})
     assert model.learn(progress_bar=False).history[-1].phase == "generator"  # the default (0 epochs) does not run it
     # The rollout term alone (on this tiny fit the CVAE's own loss dominates the sum).
-    monkeypatch.setattr(model, "_generator_loss", lambda batch: torch.zeros(()))
+    monkeypatch.setattr(model, "_generator_loss_fn", lambda: lambda batch: torch.zeros(()))
     model.config = dataclasses.replace(model.config, generator_closed_loop_sigma=0.0)
     perturbed = copy.deepcopy(model)
     perturbed.config = dataclasses.replace(model.config, generator_closed_loop_sigma=0.3)
