@@ -14,7 +14,8 @@ initialized with the seed, with the base's settings and its ``--set`` items (fie
 :class:`~sb3_rmbil.presets.RMBILConfig`); so all variants of a seed share initial weights and batch draws
 (``--draw d`` takes another sample of both, to see the spread of the CVAE's training noise; ``generator_members=K``
 trains ``K`` fresh CVAEs whose references the policy averages; ``generator_hidden`` and ``latent_dim`` give them
-another shape). It writes one cell
+another shape; ``generator_closed_loop_epochs`` above 0 refines the fresh CVAE in closed loop afterwards, as
+``train()`` does). It writes one cell
 (``<out>/<env>/<name>/n<N>_s<seed>.json``, written once; a finished cell is skipped). A cell holds:
 
 * the policy's returns (and successes on a goal task) on 50 episodes of the tuning stream
@@ -177,6 +178,10 @@ def run_cell(
     base, base_seconds = base_model(out, env_id, n_demos, seed, demos, base_settings, demo_kind)
     model = with_fresh_generator(base, overrides, seed, draw)
     phase = model.train_generator(progress_bar=False)
+    refined = {}
+    if model.config.generator_closed_loop_epochs > 0:  # the variant's closed-loop refinement, as train() runs it
+        r = model.train_generator_closed_loop(progress_bar=False)
+        refined = dict(generator_closed_loop=dict(epochs=r.epochs, status=r.status, seconds=r.seconds, loss=r.loss))
     return dict(
         env_id=env_id,
         overrides=overrides,
@@ -187,6 +192,7 @@ def run_cell(
         base_settings=base_settings,
         base_fit_seconds=base_seconds,
         generator=dict(epochs=phase.epochs, status=phase.status, seconds=phase.seconds, loss=phase.loss),
+        **refined,
         **offline_scores(model, held),
         **rate(model.policy, env_id, episodes, seed),
     )

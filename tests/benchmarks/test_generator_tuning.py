@@ -136,3 +136,15 @@ def test_deterministic_demonstrations_get_their_own_base_fit_and_cell(tmp_path: 
     assert stochastic["reference_mse"] != deterministic["reference_mse"]
     with pytest.raises(SystemExit):  # refused before any fit
         generator_tuning.main([*common, *BASE, "--name", "plain", "--demo-kind", "noisy"])
+
+
+def test_a_variant_with_the_closed_loop_refinement_runs_it_after_the_fresh_cvae(tmp_path: Path) -> None:
+    common = ["--env", "Pendulum-v1", "--demos", "2", "--seeds", "100", "--episodes", "2", "--out", str(tmp_path)]
+    generator_tuning.main([*common, *BASE, "--name", "plain"])
+    generator_tuning.main([*common, *BASE, "--name", "cl", "--set", "generator_closed_loop_epochs=2"])
+    plain = json.loads((tmp_path / "Pendulum-v1" / "plain" / "n2_s100.json").read_text())
+    refined = json.loads((tmp_path / "Pendulum-v1" / "cl" / "n2_s100.json").read_text())
+    assert "generator_closed_loop" not in plain
+    assert refined["generator_closed_loop"]["epochs"] == 2 and refined["generator_closed_loop"]["status"] == "max_epochs"
+    assert refined["generator"]["loss"] == plain["generator"]["loss"]  # the same fresh CVAE before the refinement
+    assert refined["reference_mse"] != plain["reference_mse"]  # and the refinement changed it
