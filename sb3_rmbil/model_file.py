@@ -110,6 +110,8 @@ class ModelFileMixin:
             ValueError: If the weights do not match the hyperparameters (``source`` names the file in the message).
         """
         config = dict(meta["config"])
+        # A file from before the generator's closed-loop refinement never ran it, whatever the default preset runs now.
+        config.setdefault("generator_closed_loop_epochs", 0)
         # Every field is in the file; the preset only fills the fields that are newer than the file. A preset renamed
         # or removed since (``"fast"`` became the default in issue #14) takes the default's place.
         preset = meta["preset"] if meta["preset"] in PRESETS else "default"

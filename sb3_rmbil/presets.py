@@ -385,6 +385,7 @@ _DEFAULT: dict[str, Any] = dict(
     controller_tol=0.01,
     robust_tol=0.01,
     generator_action_consistency=1.0,
+    generator_closed_loop_epochs=4,
 )
 
 #: Named presets: each is a set of overrides of :class:`RMBILConfig`'s defaults.
@@ -429,6 +430,10 @@ PRESETS: Registry[dict[str, Any]] = Registry(
         # deployed policy's actions toward the expert's (generator_action_consistency=1; docs/results.md, "The policy's
         # actions in the CVAE's loss"): on the same Neural ODEs and controllers it lifted Hopper and Walker2d fits
         # and the deterministic swing-up. Runs of benchmarks/results made before that change have 0 in their records.
+        # Since a later session of issue #15 the CVAE is then refined in closed loop through the frozen Neural ODE and
+        # controller (generator_closed_loop_epochs=4; docs/results.md, "The reference near upright"): it lifted the
+        # deterministic swing-up from 0.943 to 0.963 and left Hopper level on its tuning seeds at 5 and 50
+        # demonstrations (benchmarks/results/hopper_closed_loop). Runs and files made before it have 0.
         "default": dict(_DEFAULT),
         # The default before issue #14: RK4, absolute tolerances (no Hopper phase reaches 1e-4), about twice the cost. The
         # runs of benchmarks/results made before that change used it under the name "default".

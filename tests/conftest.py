@@ -63,6 +63,10 @@ TOY = dict(
     sigma_x=0.0,
     gain=1.0,
     action_consistency=0.0,  # the paper's losses only: these tests check its propositions
+    # No closed-loop refinement of the generator: the fixtures below retrain the controller after train(), and a
+    # generator refined for the earlier controller then leads the new one astray (RMBIL -46 under the push, where
+    # doing nothing scores -42 and the unrefined generator -26).
+    generator_closed_loop_epochs=0,
     windows_per_epoch=None,
     # The paper's absolute tolerance, as when these tests were measured: the controller stops after 11 epochs at 1e-4.
     # With the default's step tolerance it runs all 15, and the MBIL fit scores 0.70 instead of 0.93.

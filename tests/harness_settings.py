@@ -21,6 +21,7 @@ TINY_RMBIL = dict(
     controller_epochs=1,
     robust_epochs=1,
     generator_epochs=1,
+    generator_closed_loop_epochs=1,
     windows_per_epoch=64,
     batch_size=32,
 )

@@ -20,7 +20,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_rmbil import RMBIL
-from sb3_rmbil.presets import SamplePeriodWarning
+from sb3_rmbil.presets import SamplePeriodWarning, make_config
 from tests import input_affine
 from tests.harness_settings import FAST
 
@@ -363,3 +363,20 @@ def test_a_file_from_before_time_unit_loads_and_acts_the_same(tmp_path, demos, f
     u = torch.zeros(5, loaded.action_space.shape[0])
     with torch.no_grad():
         assert torch.equal(loaded.dynamics.step(x, u, loaded.sample_period), fitted.dynamics.step(x, u, fitted.sample_period))
+
+
+def test_a_default_file_from_before_the_closed_loop_refinement_keeps_it_off(tmp_path, fitted) -> None:
+    """The default preset refines the generator in closed loop now; a file written before that field existed did
+    not, so loading it must not claim it did (the preset fills only fields newer than the file)."""
+    path = fitted.save(tmp_path / "m.zip")
+    with zipfile.ZipFile(path) as archive:
+        meta = json.loads(archive.read("rmbil.json"))
+        state = archive.read("state.pth")
+    meta["preset"] = "default"
+    del meta["config"]["generator_closed_loop_epochs"]
+    old = tmp_path / "old.zip"
+    with zipfile.ZipFile(old, "w") as archive:
+        archive.writestr("rmbil.json", json.dumps(meta))
+        archive.writestr("state.pth", state)
+    assert make_config("default").generator_closed_loop_epochs > 0
+    assert RMBIL.load(old, device="cpu").config.generator_closed_loop_epochs == 0

@@ -86,7 +86,9 @@ HARNESS_PRESETS: Registry[HarnessPreset] = Registry(
         "default": HarnessPreset(rmbil_members=3),
         # The quick tier (CI): every method and experiment in a few minutes on 2 cores. Nothing here is meant to learn.
         "quick": HarnessPreset(
-            rmbil_overrides=dict(dynamics_epochs=1, controller_epochs=1, robust_epochs=1, generator_epochs=1),
+            rmbil_overrides=dict(
+                dynamics_epochs=1, controller_epochs=1, robust_epochs=1, generator_epochs=1, generator_closed_loop_epochs=1
+            ),
             methods={
                 "bc": dict(n_batches=20, log_interval=10, n_members=2),
                 "dart": dict(n_batches=20, log_interval=10, n_members=2, rounds=1, max_episode_steps=100),

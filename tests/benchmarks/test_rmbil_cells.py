@@ -85,7 +85,7 @@ def test_an_rmbil_ensemble_cell_fits_its_members_and_mbil_shares_their_neural_od
     mbil, info = cells.ensure_fit(config, "Hopper-v4", "mbil", 1, 0)
     rmbil, rinfo = cells.ensure_fit(config, "Hopper-v4", "rmbil", 1, 0)  # loaded from its folder
     assert rinfo["member_seeds"] == [0, MEMBER_SEED_STRIDE] == rmbil.model.seeds
-    assert [p["member"] for p in rinfo["phases"]] == [0] * 4 + [1] * 4
+    assert [p["member"] for p in rinfo["phases"]] == [0] * 5 + [1] * 5  # the default's five phases each
     for donor, member in zip(rmbil.model.members, mbil.model.members, strict=True):
         for key, value in donor.dynamics.state_dict().items():
             np.testing.assert_array_equal(member.dynamics.state_dict()[key].numpy(), value.numpy())
@@ -128,7 +128,7 @@ def test_an_interrupted_ensemble_cell_resumes_from_its_finished_members(tmp_path
     monkeypatch.setattr(RMBIL, "learn", learn)
     learner, info = cells.ensure_fit(config, "Hopper-v4", "rmbil", 1, 0)
     assert info["resumed_members"] == [0] and learner.model.resumed == [0]  # member 0 was loaded, member 1 trained
-    assert [p["member"] for p in info["phases"]] == [0] * 4 + [1] * 4  # the loaded member's phases as it ran them
+    assert [p["member"] for p in info["phases"]] == [0] * 5 + [1] * 5  # the loaded member's phases as it ran them
     resumed_seconds = sum(p["seconds"] for p in info["phases"] if p["member"] == 0)
     assert resumed_seconds > 0 and info["resumed_seconds"] == pytest.approx(resumed_seconds)
     assert info["fit_seconds"] == pytest.approx(info["own_fit_seconds"] + resumed_seconds)
