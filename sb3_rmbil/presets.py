@@ -140,7 +140,8 @@ class RMBILConfig:
             actions) is rolled out ``controller_horizon`` steps through the frozen Neural ODE from demonstrated
             states perturbed by ``generator_closed_loop_sigma``, and its state error to the demonstrated window is
             added to the generator's own loss. The references then lead back onto the demonstrations, as the
-            controller's noise injection does for tracking. Beyond the paper; 0 (the paper) skips it.
+            controller's noise injection does for tracking. Beyond the paper; 0 (the paper) skips it, and the
+            default preset runs 4.
         generator_closed_loop_sigma: Standard deviation of the perturbation of each window's first state in that
             refinement (normalized units; a goal model's goal dimensions are not perturbed).
         generator_closed_loop_lr: Learning rate of that refinement (it starts from the trained generator).
