@@ -135,8 +135,9 @@ def main(argv: list[str] | None = None) -> float:
     path = model.save(out)
     changed = f" with {overrides}" if overrides else ""
     print(f"env {args.env}: {len(trajs)} demonstrations, fit in {fit_seconds:.0f} s ({args.preset} preset{changed})")
+    width = max(len(r.phase) for r in model.history)
     for r in model.history:
-        print(f"  {r.phase:10} {r.status:10} epochs {r.epochs:4d}  loss {r.loss:.3g}  {r.seconds:.0f} s")
+        print(f"  {r.phase:{width}} {r.status:10} epochs {r.epochs:4d}  loss {r.loss:.3g}  {r.seconds:.0f} s")
     print(f"return: RMBIL {mean:.1f} +/- {std:.1f} | expert {expert_return:.1f} | random {random_return:.1f}")
     print(f"normalized return (expert = 1, random = 0): {normalized:.3f}")
     print(f"model saved to {path}")
