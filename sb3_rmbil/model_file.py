@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -21,7 +21,7 @@ from imitation.util import logger as imit_logger
 from stable_baselines3.common.utils import get_device
 
 from sb3_rmbil import goals
-from sb3_rmbil.presets import PRESETS
+from sb3_rmbil.presets import CONFIG_FIELDS, PRESETS
 from sb3_rmbil.save_util import box_from_json, box_to_json, load_archive, save_archive
 from sb3_rmbil.training import PhaseResult
 
@@ -32,6 +32,51 @@ if TYPE_CHECKING:  # pragma: no cover
 FORMAT = "sb3_rmbil.RMBIL"
 #: The trained parts of a model, as saved.
 PARTS = ("obs_normalizer", "act_normalizer", "dynamics", "controller", "generator")
+#: Hyperparameters added since the first model files were written (sb3_rmbil 0.1.0 began with Table 3's fields and
+#: ``action_consistency``), each with the value that reproduces what a file written before it did. Loading fills an
+#: absent field with this value, not with the preset's present one, so the loaded configuration says how the model
+#: was trained: a default file from before the CVAE's closed-loop refinement keeps it off, one from before
+#: ``tol_unit`` keeps absolute tolerances. The harness reads run folders with the same map
+#: (``benchmarks.methods.rmbil``). A new field belongs here, with its "off" value, in the commit that adds it.
+ADDED_FIELDS: dict[str, Any] = {
+    "generator_kind": "cvae",
+    "generator_noise": 0.0,
+    "dynamics_weight_decay": 0.0,
+    "generator_weight_decay": 0.0,
+    "generator_action_consistency": 0.0,
+    "generator_closed_loop_epochs": 0,
+    "generator_closed_loop_sigma": 0.2,
+    "generator_closed_loop_lr": 1e-4,
+    "generator_members": 1,
+    "dynamics_members": 1,
+    "horizon_curriculum": 0,
+    "controller_horizon": None,
+    "validation_fraction": 0.0,
+    "patience": 0,
+    "min_improvement": 1e-3,
+    "tol_unit": "absolute",
+    "time_unit": "period",
+}
+#: Hyperparameters renamed since, old name to new: an epoch of at most ``max_windows_per_epoch`` windows became one of
+#: exactly ``windows_per_epoch`` windows (the same when the data has more windows than that, and for None).
+RENAMED_FIELDS: dict[str, str] = {"max_windows_per_epoch": "windows_per_epoch"}
+
+
+def upgrade_config(config: Mapping[str, Any], source: str = "the model file") -> dict[str, Any]:
+    """A file's hyperparameters under the present fields: renamed fields under their new names, fields newer than
+    the file at their :data:`ADDED_FIELDS` value.
+
+    Raises:
+        ValueError: If the file holds a field that this version of sb3_rmbil does not know (``source`` names it).
+    """
+    out = {RENAMED_FIELDS.get(k, k): v for k, v in config.items()}
+    unknown = sorted(set(out) - CONFIG_FIELDS)
+    if unknown:
+        raise ValueError(
+            f"{source} holds hyperparameters that this version of sb3_rmbil does not know ({unknown}): it was "
+            "written by a newer version. Load it with that version, or upgrade sb3_rmbil."
+        )
+    return {**{k: v for k, v in ADDED_FIELDS.items() if k not in out}, **out}
 
 
 class ModelFileMixin:
@@ -109,11 +154,9 @@ class ModelFileMixin:
         Raises:
             ValueError: If the weights do not match the hyperparameters (``source`` names the file in the message).
         """
-        config = dict(meta["config"])
-        # A file from before the generator's closed-loop refinement never ran it, whatever the default preset runs now.
-        config.setdefault("generator_closed_loop_epochs", 0)
-        # Every field is in the file; the preset only fills the fields that are newer than the file. A preset renamed
-        # or removed since (``"fast"`` became the default in issue #14) takes the default's place.
+        # Every field is now set, from the file or at what a file without it did; the preset's name is only recorded.
+        # A preset renamed or removed since (``"fast"`` became the default in issue #14) takes the default's place.
+        config = upgrade_config(meta["config"], source)
         preset = meta["preset"] if meta["preset"] in PRESETS else "default"
         goal_space = meta.get("goal_space")
         model = cls(

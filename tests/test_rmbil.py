@@ -19,8 +19,8 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from sb3_rmbil import RMBIL
-from sb3_rmbil.presets import SamplePeriodWarning, make_config
+from sb3_rmbil import RMBIL, model_file
+from sb3_rmbil.presets import CONFIG_FIELDS, SamplePeriodWarning, make_config
 from tests import input_affine
 from tests.harness_settings import FAST
 
@@ -365,18 +365,68 @@ def test_a_file_from_before_time_unit_loads_and_acts_the_same(tmp_path, demos, f
         assert torch.equal(loaded.dynamics.step(x, u, loaded.sample_period), fitted.dynamics.step(x, u, fitted.sample_period))
 
 
-def test_a_default_file_from_before_the_closed_loop_refinement_keeps_it_off(tmp_path, fitted) -> None:
-    """The default preset refines the generator in closed loop now; a file written before that field existed did
-    not, so loading it must not claim it did (the preset fills only fields newer than the file)."""
-    path = fitted.save(tmp_path / "m.zip")
+def _rewrite_config(fitted: RMBIL, tmp_path, edit) -> str:
+    """A copy of ``fitted``'s file as the default preset, its JSON configuration changed by ``edit``."""
+    path = fitted.save(tmp_path / "m.zip", overwrite=True)
     with zipfile.ZipFile(path) as archive:
         meta = json.loads(archive.read("rmbil.json"))
         state = archive.read("state.pth")
     meta["preset"] = "default"
-    del meta["config"]["generator_closed_loop_epochs"]
+    edit(meta["config"])
     old = tmp_path / "old.zip"
     with zipfile.ZipFile(old, "w") as archive:
         archive.writestr("rmbil.json", json.dumps(meta))
         archive.writestr("state.pth", state)
-    assert make_config("default").generator_closed_loop_epochs > 0
-    assert RMBIL.load(old, device="cpu").config.generator_closed_loop_epochs == 0
+    return str(old)
+
+
+#: The hyperparameters of sb3_rmbil's first model files (commit 1203ff8), as they were named then.
+_FIRST_FILE_FIELDS = frozenset(
+    "dynamics_hidden dynamics_structure controller_hidden generator_hidden activation latent_dim solver rtol atol "
+    "substeps adjoint horizon batch_size dynamics_lr controller_lr generator_lr lr_decay lr_decay_every "
+    "dynamics_epochs controller_epochs robust_epochs generator_epochs dynamics_tol controller_tol robust_tol "
+    "generator_tol sigma_x noise_mode noise_target gain kl_weight action_consistency max_windows_per_epoch "
+    "max_grad_norm".split()
+)
+
+
+def test_every_field_newer_than_the_first_files_has_a_value_for_files_without_it() -> None:
+    """A field added to RMBILConfig without an ``ADDED_FIELDS`` entry would load old files at the preset's present
+    value, which may not be what they were trained with."""
+    first = {model_file.RENAMED_FIELDS.get(k, k) for k in _FIRST_FILE_FIELDS}
+    assert set(model_file.ADDED_FIELDS) == set(CONFIG_FIELDS) - first
+    make_config("paper", **model_file.ADDED_FIELDS)  # every value is valid
+
+
+@pytest.mark.parametrize("field", sorted(model_file.ADDED_FIELDS))
+def test_a_default_file_from_before_a_field_loads_at_what_it_did_then(tmp_path, demos, fitted, field: str) -> None:
+    """A file written before ``field`` existed loads with the field at :data:`ADDED_FIELDS`' value, not the default
+    preset's present one (which, for ``generator_closed_loop_epochs``, ``generator_action_consistency`` and
+    ``tol_unit``, differs), and acts exactly as the file's own fit."""
+    old = _rewrite_config(fitted, tmp_path, lambda config: config.pop(field))
+    loaded = RMBIL.load(old, device="cpu")
+    assert getattr(loaded.config, field) == model_file.ADDED_FIELDS[field]
+    obs = np.concatenate([t.obs[:-1] for t in demos])[:10]
+    np.testing.assert_array_equal(
+        loaded.policy.predict(obs, deterministic=True)[0], fitted.policy.predict(obs, deterministic=True)[0]
+    )
+
+
+def test_the_default_preset_differs_from_what_old_files_did_where_the_map_matters() -> None:
+    """The cases the map exists for: without it these three would load switched on."""
+    default = make_config("default")
+    for field in ("generator_closed_loop_epochs", "generator_action_consistency", "tol_unit"):
+        assert getattr(default, field) != model_file.ADDED_FIELDS[field], field
+
+
+def test_a_renamed_field_loads_under_its_new_name(tmp_path, fitted) -> None:
+    def rename(config):
+        config["max_windows_per_epoch"] = config.pop("windows_per_epoch")
+
+    assert RMBIL.load(_rewrite_config(fitted, tmp_path, rename), device="cpu").config == fitted.config
+
+
+def test_a_file_with_a_field_this_version_does_not_know_names_the_file(tmp_path, fitted) -> None:
+    old = _rewrite_config(fitted, tmp_path, lambda config: config.update(warp_drive=1))
+    with pytest.raises(ValueError, match=r"old\.zip holds hyperparameters .*'warp_drive'.*newer version"):
+        RMBIL.load(old, device="cpu")

@@ -16,26 +16,14 @@ from benchmarks.seeds import MEMBER_SEED_STRIDE
 from sb3_rmbil import RMBIL, RMBILEnsemble, goals
 from sb3_rmbil.dataset import action_excitation
 from sb3_rmbil.envs import position_dims
+from sb3_rmbil.model_file import ADDED_FIELDS
 from sb3_rmbil.policies import OUTER_LOOPS
 from sb3_rmbil.presets import make_config
 
-#: Settings (``n_members``, ``eval_outer_loops``) and configuration fields (``time_unit``, ``generator_members``,
-#: ``generator_weight_decay``) added after run folders existed, with the value that means what the folders written
-#: before them hold.
-_LEGACY: dict[str, Any] = {
-    "n_members": 1,
-    "time_unit": "period",
-    "generator_members": 1,
-    "generator_weight_decay": 0.0,
-    "generator_kind": "cvae",
-    "generator_action_consistency": 0.0,
-    "generator_closed_loop_epochs": 0,
-    "generator_closed_loop_sigma": 0.2,
-    "generator_closed_loop_lr": 1e-4,
-    "dynamics_members": 1,
-    "controller_horizon": None,
-    "eval_outer_loops": ["error"],
-}
+#: Settings (``n_members``, ``eval_outer_loops``) added after run folders existed, and configuration fields added
+#: after model files existed (:data:`sb3_rmbil.model_file.ADDED_FIELDS`), with the value that means what the folders
+#: and files written before them hold.
+_LEGACY: dict[str, Any] = {"n_members": 1, "eval_outer_loops": ["error"], **ADDED_FIELDS}
 
 
 def _variant_label(name: str, gain: float, loop: str, n_gains: int) -> str:
