@@ -152,7 +152,8 @@ class ModelFileMixin:
         """The model described by :meth:`archive_parts`' ``(meta, state)``; see :meth:`load` for the arguments.
 
         Raises:
-            ValueError: If the weights do not match the hyperparameters (``source`` names the file in the message).
+            ValueError: If the weights do not match the hyperparameters, or the file holds a hyperparameter that this
+                version does not know (``source`` names the file in the message).
         """
         # Every field is now set, from the file or at what a file without it did; the preset's name is only recorded.
         # A preset renamed or removed since (``"fast"`` became the default in issue #14) takes the default's place.
