@@ -76,7 +76,7 @@ def upgrade_config(config: Mapping[str, Any], source: str = "the model file") ->
             f"{source} holds hyperparameters that this version of sb3_rmbil does not know ({unknown}): it was "
             "written by a newer version. Load it with that version, or upgrade sb3_rmbil."
         )
-    return {**{k: v for k, v in ADDED_FIELDS.items() if k not in out}, **out}
+    return {**ADDED_FIELDS, **out}
 
 
 class ModelFileMixin:
