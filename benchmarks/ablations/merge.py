@@ -27,17 +27,18 @@ _GAINS_HEADER = ("env", "demos", "episodes", "gains", "loops")
 _MEMBERS_HEADER = ("env_id", "n_demos", "method")
 
 
-def kind_of(result: dict[str, Any]) -> str:
+def kind_of(result: Any) -> str:
     """``"gains"`` or ``"members"``: which study wrote ``result``.
 
     Raises:
         ValueError: If it is neither a gain study nor an ensemble-members result.
     """
-    if all(k in result for k in ("gains", "loops", "rows")):
+    if isinstance(result, dict) and all(k in result for k in ("gains", "loops", "rows")):
         return "gains"
-    cells = result.get("cells")
-    if "method" in result and isinstance(cells, dict) and all(isinstance(c.get("members"), dict) for c in cells.values()):
-        return "members"
+    cells = result.get("cells") if isinstance(result, dict) else None
+    if "method" in result and isinstance(cells, dict):
+        if all(isinstance(c, dict) and isinstance(c.get("members"), dict) for c in cells.values()):
+            return "members"
     raise ValueError(
         "not a gain study (benchmarks.ablations.gains) nor an ensemble-members result "
         "(benchmarks.ablations.seed_failure --members); only those two can be merged"

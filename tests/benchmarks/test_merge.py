@@ -47,6 +47,8 @@ def test_inputs_from_different_studies_are_refused() -> None:
         merge.merge([_gains_result([0]), _members_result([1])], "run")
     with pytest.raises(ValueError, match="only those two can be merged"):
         merge.merge([dict(env_id="Hopper-v4", fits={})], "run")
+    with pytest.raises(ValueError, match="only those two can be merged"):
+        merge.merge([[1, 2]], "run")
 
 
 @pytest.mark.parametrize("make", [_gains_result, _members_result])
