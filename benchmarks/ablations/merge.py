@@ -22,7 +22,7 @@ from typing import Any
 
 from benchmarks.ablations import gains, refuse_existing, seed_failure, write_result
 
-# What must agree across the inputs of each kind, and how a kind's rows are keyed.
+# The fields that must agree across the inputs of each kind.
 _GAINS_HEADER = ("env", "demos", "episodes", "gains", "loops")
 _MEMBERS_HEADER = ("env_id", "n_demos", "method")
 
@@ -33,12 +33,13 @@ def kind_of(result: Any) -> str:
     Raises:
         ValueError: If it is neither a gain study nor an ensemble-members result.
     """
-    if isinstance(result, dict) and all(k in result for k in ("gains", "loops", "rows")):
-        return "gains"
-    cells = result.get("cells") if isinstance(result, dict) else None
-    if "method" in result and isinstance(cells, dict):
-        if all(isinstance(c, dict) and isinstance(c.get("members"), dict) for c in cells.values()):
-            return "members"
+    if isinstance(result, dict):
+        if all(k in result for k in ("gains", "loops", "rows")):
+            return "gains"
+        cells = result.get("cells")
+        if "method" in result and isinstance(cells, dict):
+            if all(isinstance(c, dict) and isinstance(c.get("members"), dict) for c in cells.values()):
+                return "members"
     raise ValueError(
         "not a gain study (benchmarks.ablations.gains) nor an ensemble-members result "
         "(benchmarks.ablations.seed_failure --members); only those two can be merged"
@@ -53,6 +54,7 @@ def _row_key(row: dict[str, Any]) -> tuple:
 
 
 def _check_header(results: list[dict[str, Any]], names: list[str], fields: tuple[str, ...]) -> None:
+    """Raises ``ValueError`` naming the first of ``fields`` on which the inputs differ."""
     for field in fields:
         values = [r.get(field) for r in results]
         if any(v != values[0] for v in values):

@@ -49,6 +49,8 @@ def test_inputs_from_different_studies_are_refused() -> None:
         merge.merge([dict(env_id="Hopper-v4", fits={})], "run")
     with pytest.raises(ValueError, match="only those two can be merged"):
         merge.merge([[1, 2]], "run")
+    with pytest.raises(ValueError, match="only those two can be merged"):
+        merge.merge([5], "run")
 
 
 @pytest.mark.parametrize("make", [_gains_result, _members_result])
