@@ -62,6 +62,17 @@ def _check_header(results: list[dict[str, Any]], names: list[str], fields: tuple
             raise ValueError(f"the inputs come from different studies: {field} differs ({listed})")
 
 
+def _join(names: list[str], parts: list[list[tuple[Any, Any]]], what: str) -> dict[Any, Any]:
+    """The ``(key, item)`` pairs of every input in one dict, refusing a key that two inputs (or one, twice) hold."""
+    joined: dict[Any, Any] = {}
+    for name, pairs in zip(names, parts, strict=True):
+        for key, item in pairs:
+            if key in joined:
+                raise ValueError(f"{name} rates {what} {key} again: each must come from one input")
+            joined[key] = item
+    return joined
+
+
 def merge(results: list[dict[str, Any]], run: str, names: list[str] | None = None) -> dict[str, Any]:
     """One result holding the rows (or cells) of every input, in training-seed order, with ``run`` as its run.
 
@@ -82,22 +93,11 @@ def merge(results: list[dict[str, Any]], run: str, names: list[str] | None = Non
     merged = dict(results[0], run=run)
     if kinds[0] == "gains":
         _check_header(results, names, _GAINS_HEADER)
-        rows: dict[tuple, dict[str, Any]] = {}
-        for name, result in zip(names, results, strict=True):
-            for row in result["rows"]:
-                key = _row_key(row)
-                if key in rows:
-                    raise ValueError(f"{name} rates {key} again: each fit must come from one input")
-                rows[key] = row
+        rows = _join(names, [[(_row_key(row), row) for row in r["rows"]] for r in results], "row")
         merged["rows"] = sorted(rows.values(), key=lambda r: r["seed"])  # stable: each seed's rows keep their order
     else:
         _check_header(results, names, _MEMBERS_HEADER)
-        cells: dict[str, dict[str, Any]] = {}
-        for name, result in zip(names, results, strict=True):
-            for cell, row in result["cells"].items():
-                if cell in cells:
-                    raise ValueError(f"{name} rates cell {cell} again: each cell must come from one input")
-                cells[cell] = row
+        cells = _join(names, [list(r["cells"].items()) for r in results], "cell")
         merged["cells"] = {c: cells[c] for c in sorted(cells, key=lambda c: int(c.rsplit("_s", 1)[1]))}
     return merged
 
